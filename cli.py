@@ -1,0 +1,253 @@
+"""`hoi`: the command line. Thin: parse options, call a pipeline, print, exit.
+
+Every command wraps one importable function in ``pipelines/``. Errors in the
+input (``HoiError``) print one line on stderr naming the file and the field and
+exit non-zero; ``hoi --debug ...`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import traceback
+
+import click
+
+from hoidata import __version__
+from hoidata.errors import HoiError
+
+
+class HoiGroup(click.Group):
+    """A click group that turns exceptions into one-line errors (unless --debug)."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
+            raise
+        except HoiError as err:
+            if _debug(ctx):
+                raise
+            click.echo(f"error: {err}", err=True)
+            ctx.exit(err.exit_code)
+        except KeyboardInterrupt:
+            click.echo("interrupted: rerun with --resume to continue", err=True)
+            ctx.exit(130)
+        except Exception as err:  # an internal error: still one line, the traceback on --debug
+            if _debug(ctx):
+                raise
+            msg = " ".join(str(err).split()) or type(err).__name__
+            click.echo(f"internal error: {type(err).__name__}: {msg} (rerun with --debug for the traceback)",
+                       err=True)
+            ctx.exit(1)
+
+
+def _debug(ctx: click.Context) -> bool:
+    root = ctx.find_root()
+    return bool((root.obj or {}).get("debug"))
+
+
+@click.group(cls=HoiGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="hoi")
+@click.option("--debug", is_flag=True, help="Show full tracebacks instead of one-line errors.")
+@click.pass_context
+def cli(ctx: click.Context, debug: bool) -> None:
+    """hoi: 3D hand-object interaction data, from source files to refined motion.
+
+    \b
+    The path:
+      hoi synth grab OUT              a synthetic GRAB-layout dataset (the embedded default)
+      hoi prepare grab ROOT ...       GRAB root -> chunked Zarr store (schema v1)
+      hoi inspect STORE / validate    what a store holds / check it against the contract
+
+    Stores are in metres; reports in mm, cm^3 and %. Run `hoi COMMAND --help` for details.
+    """
+    ctx.ensure_object(dict)
+    ctx.obj["debug"] = debug
+
+
+# --------------------------------------------------------------------------- synth
+
+
+@cli.group()
+def synth() -> None:
+    """Write synthetic datasets in the real source layouts (no licensed data needed)."""
+
+
+@synth.command("grab")
+@click.argument("out", type=click.Path(file_okay=False))
+@click.option("--subjects", default=2, show_default=True, type=click.IntRange(1, 10), help="Subjects s1..sN.")
+@click.option("--sequences-per-subject", default=6, show_default=True, type=click.IntRange(1, 200),
+              help="Sequences written for each subject.")
+@click.option("--frames", default=480, show_default=True, type=click.IntRange(120, 20000),
+              help="Source frames per sequence (120 fps).")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed; the same seed writes byte-identical files.")
+@click.option("--full-size", is_flag=True,
+              help="GRAB's real proportions (20-50k-vertex contact meshes, 500-4,500-frame sequences) for benchmarks.")
+def synth_grab_cmd(out, subjects, sequences_per_subject, frames, seed, full_size):
+    """Write a synthetic GRAB root at OUT: grab/s*/<obj>_<intent>_<k>.npz, tools/ meshes,
+    and a synthetic MANO-format hand model in OUT/mano/ (our own, never the licensed one).
+
+    \b
+    Example:
+      hoi synth grab data/grab-synth --seed 0
+      hoi prepare grab data/grab-synth --mano data/grab-synth/mano --out data/grab.zarr
+    """
+    from pipelines.synth import synth_grab
+
+    summary = synth_grab(out, subjects=subjects, sequences_per_subject=sequences_per_subject,
+                         frames=frames, seed=seed, full_size=full_size)
+    click.echo(f"wrote synthetic GRAB root: {out}")
+    for key in ("sequences", "source_frames", "objects", "bytes"):
+        if key in summary:
+            click.echo(f"  {key}: {summary[key]}")
+    click.echo(f"  MANO model: {out}/mano/MANO_RIGHT.pkl, MANO_LEFT.pkl")
+
+
+# --------------------------------------------------------------------------- mano
+
+
+@cli.command("mano")
+@click.argument("path", type=click.Path(exists=True))
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def mano_cmd(path, as_json):
+    """Load a MANO model (file, folder with MANO_*.pkl, or folder with mano/) and describe it.
+
+    Reads the official files without chumpy (restricted unpickler) and runs one forward pass.
+    """
+    from pipelines.mano_info import describe_mano
+
+    info = describe_mano(path)
+    if as_json:
+        click.echo(json.dumps(info, indent=2))
+        return
+    for side, d in info.items():
+        click.echo(f"{side}: {d['path']}")
+        click.echo(f"  sha256 {d['sha256']}")
+        click.echo(f"  {d['vertices']} vertices, {d['faces']} faces, {d['joints']} joints + 5 tips")
+        click.echo(f"  rest hand length (wrist to middle tip): {d['hand_length_mm']:.1f} mm")
+
+
+# --------------------------------------------------------------------------- prepare
+
+
+@cli.group()
+def prepare() -> None:
+    """Convert a source dataset into a hoi store (Zarr v3, schema 1)."""
+
+
+def _parallel_options(f):
+    f = click.option("--scheduler", default=None, metavar="ADDRESS",
+                     help="An existing dask distributed scheduler (tcp://host:port) instead of a local cluster.")(f)
+    f = click.option("--workers", default=None, type=click.IntRange(0, 256),
+                     help="Local dask worker processes (default: the cores available; 0 = run in this process).")(f)
+    return f
+
+
+@prepare.command("grab")
+@click.argument("root", type=click.Path())
+@click.option("--mano", required=True, type=click.Path(),
+              help="MANO model: a file, a folder with MANO_RIGHT.pkl/MANO_LEFT.pkl, or a folder with mano/.")
+@click.option("--out", required=True, type=click.Path(), help="Store to write (NAME.zarr).")
+@click.option("--step", default=4, show_default=True, type=click.IntRange(1, 120),
+              help="Keep every STEP-th source frame (120 fps -> 30 fps).")
+@click.option("--hands", default="both", show_default=True, type=click.Choice(["both", "right", "left"]),
+              help="Hands to extract; left hands are mirrored (x -> -x) to the right-hand convention.")
+@click.option("--max-distance", default=0.15, show_default=True, type=click.FloatRange(0, None, min_open=True),
+              help="Drop frames whose wrist centre is farther than this from the object (metres).")
+@click.option("--points", default=8000, show_default=True, type=click.IntRange(16, 1_000_000),
+              help="Object surface samples per object.")
+@click.option("--window", default=30, show_default=True, type=click.IntRange(1, 10_000), help="Window length (frames).")
+@click.option("--stride", default=15, show_default=True, type=click.IntRange(1, 10_000), help="Window stride (frames).")
+@click.option("--splits", "splits_file", default=None, type=click.Path(),
+              help="JSON mapping split -> object names (default: the TOCH/GRAB split by object).")
+@click.option("--subjects", default=None, help="Comma-separated subjects to include, e.g. s1,s2 (default: all).")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the object surface sampling.")
+@click.option("--chunk", default=256, show_default=True, type=click.IntRange(1, 1 << 20),
+              help="Frames per Zarr chunk of every per-frame array.")
+@_parallel_options
+@click.option("--resume", is_flag=True, help="Finish an interrupted run (same options) instead of refusing.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing store.")
+@click.option("--skip-bad", is_flag=True, help="Skip (and list in the store's attrs) sequences with bad input.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window, stride, splits_file, subjects,
+                     seed, chunk, workers, scheduler, resume, overwrite, skip_bad, quiet):
+    """Convert the GRAB root ROOT (holding grab/ and tools/, or ROOT/grab) into a store.
+
+    \b
+    Per sequence and hand: keep every STEP-th frame; drop frames where the other hand
+    touches the object; MANO forward with the subject's hand template (24 PCA comps,
+    flat mean); pose the object (world = local @ R + t); mirror left hands; drop frames
+    whose wrist is farther than --max-distance from the object; cut clips of at least
+    --window frames; compute the closest-object-point features.
+
+    \b
+    Example:
+      hoi synth grab data/grab-synth
+      hoi prepare grab data/grab-synth --mano data/grab-synth/mano --out data/grab.zarr
+      hoi inspect data/grab.zarr
+    """
+    from pipelines.prepare import PrepareParams, load_splits, prepare_grab
+
+    if resume and overwrite:
+        raise click.UsageError("--resume and --overwrite exclude each other")
+    params = PrepareParams(step=step, hands=hands, max_distance=max_distance, points=points, window=window,
+                           stride=stride, splits=load_splits(splits_file),
+                           subjects=tuple(s.strip() for s in subjects.split(",")) if subjects else (),
+                           seed=seed, chunk=chunk, skip_bad=skip_bad)
+    log = (lambda *a, **k: None) if quiet else (lambda msg: click.echo(msg, err=True))
+    summary = prepare_grab(root, mano, out, params=params, workers=workers, scheduler=scheduler, resume=resume,
+                           overwrite=overwrite, show_progress=False if quiet else None, log=log)
+    if summary.get("already_complete"):
+        click.echo(f"{out}: already complete")
+        return
+    click.echo(f"wrote {out} in {summary['elapsed_s']:.1f} s")
+    for split, d in summary["splits"].items():
+        click.echo(f"  {split:<5} {d['frames']:>7} frames  {d['sequences']:>4} sequences  {d['clips']:>4} clips  "
+                   f"{d['windows']:>5} windows")
+    for f in summary["skipped"]:
+        click.echo(f"  skipped: {f}")
+
+
+# --------------------------------------------------------------------------- inspect / validate
+
+
+@cli.command("inspect")
+@click.argument("store", type=click.Path())
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def inspect_cmd(store, as_json):
+    """Describe STORE: splits, frames, clips, windows, objects, views, sizes, parameters."""
+    from pipelines.inspect import format_inspect, inspect_store
+
+    info = inspect_store(store)
+    click.echo(json.dumps(info, indent=2, default=str) if as_json else format_inspect(info))
+
+
+@cli.command("validate")
+@click.argument("store", type=click.Path())
+@click.option("--sample", default=64, show_default=True, type=click.IntRange(0, 100000),
+              help="Frames per view whose features are recomputed by brute force.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the frame sample.")
+def validate_cmd(store, sample, seed):
+    """Check STORE against the schema-1 contract; exit 1 on any violation.
+
+    Reads every chunk, checks shapes, dtypes, index ranges, proper rotations, clips and
+    windows, and recomputes features on a random sample of frames by brute force.
+    """
+    from hoidata.validate import validate_store
+
+    problems = validate_store(store, sample=sample, seed=seed)
+    if problems:
+        for p in problems:
+            click.echo(f"invalid: {p}", err=True)
+        raise SystemExit(1)
+    click.echo(f"{store}: valid (schema 1)")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point."""
+    cli.main(args=argv, prog_name="hoi")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main(sys.argv[1:])

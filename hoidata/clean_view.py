@@ -1,0 +1,115 @@
+"""One sequence's hand -> the clean view's frames (pure; the pipeline runs it per task).
+
+The protocol of DESIGN section 3, in order, for one sequence and one hand:
+
+1. keep every ``step``-th source frame;
+2. drop frames where the *other* hand touches the object (GRAB contact labels);
+3. MANO forward with the subject's template (24 PCA comps, flat mean, betas 0);
+4. pose the object (row vectors); mirror left hands (x -> -x) and refer to the
+   mirrored object entry with ``M R M`` and ``t M``;
+5. drop frames whose wrist centre is farther than ``max_distance`` from the nearest
+   posed object point;
+6. cut clips (runs of consecutive kept source frames at least ``window`` long) and
+   keep only frames inside clips;
+7. closest-point features with one KD-tree per object.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .features import closest_point_features, nearest_point_distance
+from .clips import clip_runs
+from .geometry import MIRROR, mirror_points, mirror_rotation, rodrigues
+from .mano import ManoLayer, wrist_centre
+
+
+@dataclass(frozen=True)
+class ProtocolParams:
+    """Frame selection parameters (DESIGN section 3 defaults)."""
+
+    step: int = 4
+    max_distance: float = 0.15
+    window: int = 30
+    stride: int = 15
+
+
+@dataclass
+class HandFrames:
+    """The kept frames of one sequence and hand, ready to append to a split.
+
+    ``arrays`` maps store array names (``hand/verts``, ``features/closest_offset``...) to
+    ``(n, ...)`` arrays; ``clips`` holds ``(start, length)`` local to these n frames.
+    """
+
+    hand: str
+    meta: dict
+    arrays: dict[str, np.ndarray]
+    clips: list[tuple[int, int]]
+    counts: dict[str, int] = field(default_factory=dict)
+    v_template: np.ndarray | None = None  # (778, 3) float32, the subject's template (unmirrored)
+
+    @property
+    def n(self) -> int:
+        return int(self.arrays["frame/source_frame"].shape[0]) if self.arrays else 0
+
+
+def pose_object_frames(rotvec: np.ndarray, transl: np.ndarray, is_left: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Object pose per frame in the store convention: ``(N,3,3)``, ``(N,3)`` float64 (mirrored for left)."""
+    R = rodrigues(rotvec)
+    t = np.asarray(transl, dtype=np.float64)
+    if is_left:
+        return mirror_rotation(R), t @ MIRROR
+    return R, t
+
+
+def hand_frames(*, hand: str, source_frames: np.ndarray, global_orient: np.ndarray, hand_pose: np.ndarray,
+                transl: np.ndarray, object_rotvec: np.ndarray, object_transl: np.ndarray,
+                layer: ManoLayer, v_template: np.ndarray | None, betas: np.ndarray | None,
+                object_entry: int, tree, params: ProtocolParams, meta: dict) -> HandFrames:
+    """Steps 3-7 for frames that passed downsampling and the contact filter.
+
+    Parameters are indexed by the candidate frames already (``(N, ...)``);
+    ``source_frames (N,)`` gives their source frame numbers; ``tree`` is the KD-tree of
+    the object entry's local points (the mirrored entry for a left hand).
+    """
+    is_left = hand == "left"
+    counts = {"candidates": int(len(source_frames))}
+    n = len(source_frames)
+    if n:
+        verts, joints = layer(global_orient, hand_pose, transl, betas=betas, v_template=v_template)
+        R, t = pose_object_frames(object_rotvec, object_transl, is_left)
+        if is_left:
+            verts, joints = mirror_points(verts), mirror_points(joints)
+        near = nearest_point_distance(wrist_centre(verts)[:, None, :], R, t, tree)[:, 0] <= params.max_distance
+    else:
+        near = np.zeros(0, bool)
+    counts["dropped_distance"] = int(n - near.sum())
+    sel = np.flatnonzero(near)
+    starts, lengths = clip_runs(np.asarray(source_frames)[sel], params.step, params.window)
+    in_clip = np.concatenate([np.arange(s, s + l) for s, l in zip(starts, lengths)]) if len(starts) else np.zeros(0, int)
+    counts["dropped_short_runs"] = int(len(sel) - len(in_clip))
+    keep = sel[in_clip]
+    counts["kept"] = int(len(keep))
+    arrays: dict[str, np.ndarray] = {}
+    if len(keep):
+        offset, index = closest_point_features(verts[keep], R[keep], t[keep], tree)
+        arrays = {
+            "frame/source_frame": np.asarray(source_frames)[keep].astype(np.int32),
+            "frame/is_left": np.full(len(keep), is_left),
+            "frame/object": np.full(len(keep), object_entry, np.int32),
+            "object/rotation": R[keep].astype(np.float32),
+            "object/translation": t[keep].astype(np.float32),
+            "hand/verts": verts[keep],
+            "hand/joints": joints[keep],
+            "hand/params/global_orient": np.asarray(global_orient, np.float64)[keep],
+            "hand/params/hand_pose": np.asarray(hand_pose, np.float64)[keep],
+            "hand/params/transl": np.asarray(transl, np.float64)[keep],
+            "features/closest_offset": offset,
+            "features/closest_index": index,
+        }
+    clips = [(int(s), int(l)) for s, l in zip(np.cumsum(np.r_[0, lengths[:-1]]), lengths)]
+    tmpl = None if v_template is None else np.asarray(v_template, np.float32)
+    return HandFrames(hand=hand, meta=meta, arrays=arrays, clips=clips, counts=counts, v_template=tmpl)

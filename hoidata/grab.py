@@ -1,0 +1,316 @@
+"""Reading GRAB: the root layout, sequence npz files, meshes (DESIGN section 4).
+
+GRAB's ``.npz`` files hold each top-level key as a 0-d object array, i.e. a pickle.
+Pickles are untrusted, so :func:`load_npz` reads object members through the
+restricted unpickler (numpy arrays and builtins only) instead of
+``np.load(allow_pickle=True)``. Every problem is an :class:`InputError` naming the
+file and the field (``rhand.params.hand_pose``).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+from .safe_pickle import BUILTIN_GLOBALS, NUMPY_GLOBALS, loads_pickle
+
+#: GRAB object-contact labels of each hand (SMPL-X part ids): palm/wrist, then fingers.
+LEFT_HAND_LABELS = (21,) + tuple(range(26, 41))
+RIGHT_HAND_LABELS = (22,) + tuple(range(41, 56))
+HAND_LABELS = {"left": LEFT_HAND_LABELS, "right": RIGHT_HAND_LABELS}
+HAND_KEYS = {"right": "rhand", "left": "lhand"}
+NPZ_GLOBALS = {**NUMPY_GLOBALS, **BUILTIN_GLOBALS}
+_SEQ_NAME = re.compile(r"^[A-Za-z0-9]+_.+\.npz$")
+
+
+# --------------------------------------------------------------------------- root
+
+
+@dataclass(frozen=True)
+class GrabRoot:
+    """A located GRAB root: ``root`` holds ``grab/`` and ``tools/``."""
+
+    root: Path
+    given: Path
+    found_as: str  # "root" or "root/grab"
+
+    @property
+    def grab_dir(self) -> Path:
+        return self.root / "grab"
+
+    def subjects(self) -> list[str]:
+        """Subject folders ``s1..s10`` present, in numeric order."""
+        subs = [p.name for p in self.grab_dir.iterdir() if p.is_dir() and re.fullmatch(r"s\d+", p.name)]
+        return sorted(subs, key=lambda s: int(s[1:]))
+
+    def sequences(self, subjects: list[str] | None = None) -> list[Path]:
+        """Sequence files ``grab/s*/<obj>_<intent>[_k].npz``, sorted by subject then name."""
+        out: list[Path] = []
+        for sbj in self.subjects():
+            if subjects and sbj not in subjects:
+                continue
+            out += sorted(p for p in (self.grab_dir / sbj).iterdir() if p.is_file() and _SEQ_NAME.match(p.name))
+        return out
+
+    def resolve(self, rel: str, source: str | os.PathLike, field_name: str) -> Path:
+        """A path stored in a sequence file, relative to the root; refuses escapes (``../../etc``)."""
+        if not isinstance(rel, str) or not rel:
+            raise InputError(source, field_name, f"expected a path relative to the GRAB root, got {rel!r}")
+        if os.path.isabs(rel):
+            raise InputError(source, field_name, f"absolute path {rel!r} refused: paths must be relative to the GRAB root")
+        p = (self.root / rel).resolve()
+        root = self.root.resolve()
+        if p != root and root not in p.parents:
+            raise InputError(source, field_name, f"path {rel!r} leaves the GRAB root: refused")
+        if not p.is_file():
+            raise InputError(source, field_name, f"file {rel!r} does not exist under {self.root}")
+        return p
+
+
+def find_grab_root(path: str | os.PathLike) -> GrabRoot:
+    """Accept the GRAB root (holding ``grab/`` and ``tools/``) or ``ROOT/grab`` itself."""
+    given = Path(path)
+    if not given.is_dir():
+        raise InputError(given, None, "GRAB root does not exist or is not a folder")
+    if (given / "grab").is_dir() and (given / "tools").is_dir():
+        return GrabRoot(given, given, "root")
+    if given.name == "grab" and (given.parent / "tools").is_dir():
+        return GrabRoot(given.parent, given, "root/grab")
+    raise InputError(given, None, "not a GRAB root: expected grab/ and tools/ inside it (or the grab/ folder itself)")
+
+
+# --------------------------------------------------------------------------- npz
+
+
+def load_npz(path: str | os.PathLike) -> dict[str, Any]:
+    """Read an ``.npz`` like ``np.load(allow_pickle=True)`` + ``.item()``, but safely.
+
+    Object members are unpickled through the restricted unpickler; 0-d object
+    arrays are returned as their item (GRAB's nested dicts).
+    """
+    src = os.fspath(path)
+    out: dict[str, Any] = {}
+    try:
+        zf = zipfile.ZipFile(src)
+    except FileNotFoundError:
+        raise InputError(src, None, "file does not exist") from None
+    except (zipfile.BadZipFile, OSError) as err:
+        raise InputError(src, None, f"not a readable npz (truncated or corrupt: {err})") from None
+    with zf:
+        for info in zf.infolist():
+            key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            try:
+                with zf.open(info) as fh:
+                    version = np.lib.format.read_magic(fh)
+                    if version == (1, 0):
+                        shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+                    else:
+                        shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+                    if dtype.hasobject:
+                        arr = loads_pickle(fh.read(), NPZ_GLOBALS, source=f"{src}")
+                        if not isinstance(arr, np.ndarray):
+                            raise InputError(src, key, "object member does not hold an array")
+                    else:
+                        count = int(np.prod(shape)) if shape else 1
+                        data = fh.read(count * dtype.itemsize)
+                        if len(data) != count * dtype.itemsize:
+                            raise InputError(src, key, "truncated array data")
+                        arr = np.frombuffer(data, dtype=dtype).reshape(shape, order="F" if fortran else "C")
+            except InputError as err:
+                if err.field in (None, "pickle"):
+                    raise InputError(src, key, err.message) from None
+                raise
+            except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
+                raise InputError(src, key, f"unreadable member ({err})") from None
+            out[key] = arr.item() if arr.dtype.hasobject and arr.shape == () else arr
+    return out
+
+
+def _get(d: Any, dotted: str, src: str) -> Any:
+    cur = d
+    walked = []
+    for part in dotted.split("."):
+        walked.append(part)
+        if not isinstance(cur, dict) or part not in cur:
+            raise InputError(src, ".".join(walked), "missing")
+        cur = cur[part]
+    return cur
+
+
+def _array(d: Any, dotted: str, src: str, shape: tuple, finite: bool = True) -> np.ndarray:
+    """Fetch ``dotted`` as a float64 array of ``shape`` (-1 = any length)."""
+    value = _get(d, dotted, src)
+    try:
+        arr = np.asarray(value)
+    except Exception:
+        raise InputError(src, dotted, f"not an array ({type(value).__name__})") from None
+    if arr.dtype.kind not in "biuf":
+        raise InputError(src, dotted, f"expected numbers, got dtype {arr.dtype}")
+    if arr.ndim != len(shape) or any(s != -1 and s != a for s, a in zip(shape, arr.shape)):
+        want = "(" + ", ".join("T" if s == -1 else str(s) for s in shape) + ")"
+        raise InputError(src, dotted, f"expected shape {want}, got {tuple(arr.shape)}")
+    arr = arr.astype(np.float64, copy=False)
+    if finite and not np.all(np.isfinite(arr)):
+        bad = int(np.flatnonzero(~np.isfinite(arr.reshape(arr.shape[0], -1)).any(axis=1))[0]) if arr.ndim else 0
+        raise InputError(src, dotted, f"holds NaN or inf (first at frame {bad})")
+    return arr
+
+
+@dataclass
+class GrabHand:
+    """One hand's MANO parameters as read (float64) and its subject template path."""
+
+    global_orient: np.ndarray  # (T, 3) axis-angle, rad
+    hand_pose: np.ndarray      # (T, 24) PCA coefficients
+    transl: np.ndarray         # (T, 3) m
+    vtemp: Path                # subject hand mesh (.ply)
+
+
+@dataclass
+class GrabSequence:
+    """What the pipeline needs from one GRAB sequence file.
+
+    ``touches[hand]`` (ceil(T/step),) bool: that hand touches the object in kept source
+    frame ``k*step`` (from the object contact labels), computed at read time so the
+    large ``contact.object`` array is not kept.
+    """
+
+    path: Path
+    name: str            # "s1/mug_drink_1"
+    subject: str
+    gender: str
+    object_name: str
+    intent: str
+    framerate: float
+    n_frames: int
+    object_mesh: Path
+    object_rotvec: np.ndarray   # (T, 3)
+    object_transl: np.ndarray   # (T, 3)
+    hands: dict[str, GrabHand] = field(default_factory=dict)
+    touches: dict[str, np.ndarray] = field(default_factory=dict)  # hand -> (ceil(T/step),) touches the object
+    step: int = 1
+
+    def other_touch(self, hand: str) -> np.ndarray:
+        other = "left" if hand == "right" else "right"
+        return self.touches[other]
+
+
+def _str(d: dict, key: str, src: str) -> str:
+    value = _get(d, key, src)
+    if isinstance(value, np.ndarray) and value.shape == ():
+        value = value.item()
+    if isinstance(value, bytes):
+        value = value.decode("utf-8", "replace")
+    if not isinstance(value, str):
+        raise InputError(src, key, f"expected a string, got {type(value).__name__}")
+    return value
+
+
+def read_grab_sequence(path: str | os.PathLike, root: GrabRoot, hands: tuple[str, ...] = ("right", "left"),
+                       n_comps: int = 24, step: int = 1) -> GrabSequence:
+    """Read and check one GRAB sequence file.
+
+    ``touches`` are computed only on the kept source frames ``0, step, 2*step, ...``
+    (reading the large contact array once).
+
+    Returns parameters as float64 arrays; raises :class:`InputError` (file + field)
+    for a missing key, a wrong shape, NaN/inf, zero frames or a bad mesh path.
+    """
+    path = Path(path)
+    src = str(path)
+    d = load_npz(path)
+    rel = path.relative_to(root.grab_dir) if root.grab_dir in path.parents else Path(path.parent.name) / path.name
+    name = str(rel.with_suffix("")).replace(os.sep, "/")
+    obj_name = path.name.split("_", 1)[0]
+    try:
+        n_frames = int(np.asarray(_get(d, "n_frames", src)))
+    except (TypeError, ValueError):
+        raise InputError(src, "n_frames", "not an integer") from None
+    if n_frames <= 0:
+        raise InputError(src, "n_frames", f"the sequence has {n_frames} frames")
+    framerate = float(np.asarray(_get(d, "framerate", src)))
+    if not np.isfinite(framerate) or framerate <= 0:
+        raise InputError(src, "framerate", f"expected a positive frame rate, got {framerate}")
+    comps = int(np.asarray(d.get("n_comps", n_comps)))
+    if comps != n_comps:
+        raise InputError(src, "n_comps", f"expected {n_comps} PCA components, got {comps}")
+    T = n_frames
+    seq = GrabSequence(
+        path=path, name=name, subject=_str(d, "sbj_id", src), gender=_str(d, "gender", src),
+        object_name=obj_name, intent=_str(d, "motion_intent", src), framerate=framerate, n_frames=T,
+        object_mesh=root.resolve(_str(d, "object.object_mesh", src), src, "object.object_mesh"),
+        object_rotvec=_array(d, "object.params.global_orient", src, (T, 3)),
+        object_transl=_array(d, "object.params.transl", src, (T, 3)),
+    )
+    file_obj = _str(d, "obj_name", src)
+    if file_obj != obj_name:
+        raise InputError(src, "obj_name", f"{file_obj!r} does not match the file name's object {obj_name!r}")
+    for hand in hands:
+        key = HAND_KEYS[hand]
+        seq.hands[hand] = GrabHand(
+            global_orient=_array(d, f"{key}.params.global_orient", src, (T, 3)),
+            hand_pose=_array(d, f"{key}.params.hand_pose", src, (T, n_comps)),
+            transl=_array(d, f"{key}.params.transl", src, (T, 3)),
+            vtemp=root.resolve(_str(d, f"{key}.vtemp", src), src, f"{key}.vtemp"),
+        )
+    contact = _get(d, "contact.object", src)
+    contact = np.asarray(contact)
+    if contact.ndim != 2 or contact.shape[0] != T or contact.dtype.kind not in "biuf":
+        raise InputError(src, "contact.object", f"expected integer labels of shape (T={T}, V_obj), "
+                                                f"got {contact.dtype} {tuple(contact.shape)}")
+    seq.touches = touch_masks(contact[::step])
+    seq.step = step
+    return seq
+
+
+def touch_masks(contact: np.ndarray) -> dict[str, np.ndarray]:
+    """Per frame, does each hand touch the object? ``contact (T, V_obj)`` int labels -> hand -> (T,) bool.
+
+    A lookup table over the label values: one pass over the (large) array.
+    """
+    labels = np.asarray(contact)
+    if labels.dtype.kind == "f":
+        labels = labels.astype(np.int64)
+    lo, hi = (int(labels.min()), int(labels.max())) if labels.size else (0, 0)
+    out = {}
+    for hand, ids in HAND_LABELS.items():
+        lut = np.zeros(max(hi, max(ids)) - min(lo, 0) + 1, dtype=bool)
+        lut[np.asarray(ids) - min(lo, 0)] = True
+        out[hand] = lut[labels - min(lo, 0)].any(axis=1) if labels.size else np.zeros(labels.shape[0], bool)
+    return out
+
+
+# --------------------------------------------------------------------------- meshes
+
+
+def load_mesh(path: str | os.PathLike, source: str | os.PathLike | None = None, field_name: str = "mesh"):
+    """Load a mesh file with vertex order kept (``process=False``); InputError if it is not a mesh."""
+    import trimesh
+
+    src = os.fspath(source) if source else os.fspath(path)
+    try:
+        mesh = trimesh.load(os.fspath(path), process=False, force="mesh")
+    except Exception as err:
+        raise InputError(os.fspath(path), field_name, f"not a readable mesh ({type(err).__name__}: {err})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.vertices) == 0 or len(mesh.faces) == 0:
+        raise InputError(os.fspath(path), field_name, "not a triangle mesh (no vertices or faces)")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise InputError(os.fspath(path), field_name, "vertices hold NaN or inf")
+    del src
+    return mesh
+
+
+def load_hand_template(path: str | os.PathLike, source: str | os.PathLike, field_name: str) -> np.ndarray:
+    """A GRAB subject hand mesh as a MANO ``v_template``: (778, 3) float64, metres."""
+    mesh = load_mesh(path, source, field_name)
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    if v.shape != (778, 3):
+        raise InputError(os.fspath(path), field_name, f"expected a MANO hand mesh with 778 vertices, got {len(v)}")
+    return v

@@ -1,0 +1,74 @@
+"""Object entries of a store: surface samples, normals and meshes, plain and mirrored."""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import mirror_faces, mirror_points
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Area-weighted uniform samples on a triangle mesh.
+
+    Returns ``points (n, 3)`` and their face ``normals (n, 3)`` (unit, float64). The same
+    ``seed`` gives the same samples.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    tri = v[f]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area2 = np.linalg.norm(cross, axis=1)
+    if not np.any(area2 > 0):
+        raise ValueError("mesh has zero surface area")
+    rng = np.random.default_rng(seed)
+    cdf = np.cumsum(area2)
+    face = np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right").clip(0, len(f) - 1)
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+    pts = np.einsum("nk,nkj->nj", bary, tri[face])
+    normals = cross[face] / np.maximum(area2[face], 1e-30)[:, None]
+    return pts, normals
+
+
+def object_seed(seed: int, name: str) -> int:
+    """A per-object seed that does not depend on which other objects are present."""
+    return (int(seed) * 1_000_003 + zlib.crc32(name.encode())) % (2**32)
+
+
+@dataclass
+class ObjectTable:
+    """Object entries: entry ``2k`` is object k, ``2k+1`` its mirror (for left hands)."""
+
+    names: list[str]
+    mirrored: np.ndarray          # (O,) bool
+    points: np.ndarray            # (O, P, 3) float32, local frame, metres
+    normals: np.ndarray           # (O, P, 3) float32
+    mesh_vertices: list[np.ndarray]
+    mesh_faces: list[np.ndarray]
+
+    def entry(self, name: str, mirrored: bool) -> int:
+        return 2 * self.names[::2].index(name) + int(mirrored)
+
+
+def build_object_table(meshes: dict[str, tuple[np.ndarray, np.ndarray]], n_points: int, seed: int) -> ObjectTable:
+    """Sample ``n_points`` per object (seeded per name) and add mirrored entries.
+
+    ``meshes`` maps object name -> (vertices (V,3), faces (F,3)); entries are sorted by name.
+    """
+    names, mirrored, points, normals, mv, mf = [], [], [], [], [], []
+    for name in sorted(meshes):
+        v, f = meshes[name]
+        p, nrm = sample_surface(v, f, n_points, object_seed(seed, name))
+        for is_mirror in (False, True):
+            names.append(name)
+            mirrored.append(is_mirror)
+            points.append(mirror_points(p) if is_mirror else p)
+            normals.append(mirror_points(nrm) if is_mirror else nrm)
+            mv.append((mirror_points(v) if is_mirror else np.asarray(v)).astype(np.float32))
+            mf.append((mirror_faces(f) if is_mirror else np.asarray(f)).astype(np.int32))
+    return ObjectTable(names, np.array(mirrored, bool), np.array(points, np.float32).reshape(-1, n_points, 3),
+                       np.array(normals, np.float32).reshape(-1, n_points, 3), mv, mf)

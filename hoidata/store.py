@@ -1,0 +1,280 @@
+"""The Zarr store, schema version 1 (see docs/store.md and DESIGN section 2).
+
+A store is a Zarr v3 group with consolidated metadata::
+
+    objects/            names, mirrored, points, normals, mesh_* (ragged meshes)
+    <split>/            train | val | test; the split group is the clean view
+      frame/            sequence, source_frame, is_left, object
+      object/           rotation (F,3,3), translation (F,3): world = points @ R + t
+      hand/             verts (F,778,3), joints (F,21,3), params/*
+      features/         closest_offset (F,778,3), closest_index (F,778)
+      sequences/        name, subject, object_name, intent, hand, source_fps, v_template, betas
+      clips/            start, length
+      windows/          start (attrs length, stride)
+      perturbed/<name>/ and predictions/<name>/: views with hand/ and features/
+
+Every array carries ``dimension_names`` and ``description`` / ``units`` attributes, so
+a stranger can open a store with plain ``zarr`` or ``xarray``. Root attrs ``hoi`` hold
+``schema``, ``dataset``, ``created_by``, ``source``, ``mano``, ``prepare``, ``fps`` and
+``complete``; a store is reported complete only once every array is written.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from dataclasses import dataclass
+from typing import Any, Iterable
+
+import numpy as np
+
+from .errors import StoreError
+
+SCHEMA_VERSION = 1
+SPLITS = ("train", "val", "test")
+#: Frames per chunk along the frame axis of every per-frame array. A window of 30
+#: frames then touches at most two chunks, and the loader reads whole chunks and cuts
+#: windows inside them (Zarr's per-read overhead dominates small reads).
+DEFAULT_FRAME_CHUNK = 256
+VIEW_KINDS = ("perturbed", "predictions")
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """One per-frame array of a view or split: trailing shape, dtype, dims, meaning."""
+
+    tail: tuple[int, ...]
+    dtype: str
+    dims: tuple[str, ...]
+    description: str
+    units: str | None = None
+
+
+def _frame_specs(pose_dim: int = 24) -> dict[str, ArraySpec]:
+    return {
+        "frame/sequence": ArraySpec((), "int32", ("frame",), "row of sequences/* this frame comes from"),
+        "frame/source_frame": ArraySpec((), "int32", ("frame",), "frame number in the source file (before downsampling)"),
+        "frame/is_left": ArraySpec((), "bool", ("frame",), "the hand is a left hand, mirrored x -> -x into the right-hand convention"),
+        "frame/object": ArraySpec((), "int32", ("frame",), "row of objects/* (the mirrored entry for left hands)"),
+        "object/rotation": ArraySpec((3, 3), "float32", ("frame", "row", "col"),
+                                     "object rotation R, row-vector convention: world = objects/points[o] @ R + t; proper (det +1)"),
+        "object/translation": ArraySpec((3,), "float32", ("frame", "xyz"), "object translation t (world = local @ R + t)", "m"),
+        "hand/verts": ArraySpec((778, 3), "float32", ("frame", "vertex", "xyz"),
+                                "MANO hand vertices, world frame, right-hand convention (left hands mirrored x -> -x)", "m"),
+        "hand/joints": ArraySpec((21, 3), "float32", ("frame", "joint", "xyz"),
+                                 "16 MANO joints (0 wrist, 1-3 index, 4-6 middle, 7-9 pinky, 10-12 ring, 13-15 thumb) "
+                                 "then tips of thumb, index, middle, ring, pinky (vertices 745, 317, 444, 556, 673)", "m"),
+        "hand/params/global_orient": ArraySpec((3,), "float64", ("frame", "axis_angle"),
+                                               "source MANO global orientation (axis-angle, not mirrored)", "rad"),
+        "hand/params/hand_pose": ArraySpec((pose_dim,), "float64", ("frame", "pose_param"),
+                                           "source MANO hand pose (PCA coefficients or 45-D axis-angle, see hand/params attrs)"),
+        "hand/params/transl": ArraySpec((3,), "float64", ("frame", "xyz"), "source MANO translation (not mirrored)", "m"),
+        "features/closest_offset": ArraySpec((778, 3), "float32", ("frame", "vertex", "xyz"),
+                                             "c_i = o_hat - h_i: offset from hand vertex i to the nearest posed object point", "m"),
+        "features/closest_index": ArraySpec((778,), "int32", ("frame", "vertex"),
+                                            "index of that nearest point into objects/points[frame/object]"),
+    }
+
+
+FRAME_SPECS = _frame_specs()
+#: Arrays every view (perturbed/*, predictions/*) holds, like the clean view.
+VIEW_ARRAYS = ("hand/verts", "hand/joints")
+
+
+def frame_specs(pose_dim: int = 24) -> dict[str, ArraySpec]:
+    """Per-frame array specs for a store whose hand pose has ``pose_dim`` values."""
+    return _frame_specs(pose_dim)
+
+
+def compressors():
+    """lz4 through blosc with byte shuffle: float32 vertices compress only ~1.2-1.3x, and
+    lz4 decodes ~5x faster than zstd at the same ratio (DESIGN section 5)."""
+    import zarr
+
+    return zarr.codecs.BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")
+
+
+def fill_value(dtype: str) -> Any:
+    """NaN for floats so an unwritten chunk is visible; -1 for ints; False for bool."""
+    kind = np.dtype(dtype).kind
+    return np.nan if kind == "f" else (False if kind == "b" else -1)
+
+
+def create_array(group, name: str, shape: tuple[int, ...], dtype: str, dims: Iterable[str],
+                 description: str, units: str | None = None, chunks: tuple[int, ...] | None = None,
+                 attrs: dict | None = None):
+    """Create (overwrite) an array with dimension names, description and units."""
+    attributes = {"description": description}
+    if units:
+        attributes["units"] = units
+    if attrs:
+        attributes.update(attrs)
+    kwargs: dict[str, Any] = {}
+    if np.dtype(dtype).kind != "U" and dtype != "str":
+        kwargs["fill_value"] = fill_value(dtype)
+        kwargs["compressors"] = compressors()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # variable-length strings are flagged as not yet in the v3 spec
+        return group.create_array(name, shape=shape, dtype=dtype if dtype != "str" else str,
+                                  chunks=chunks if chunks else "auto", dimension_names=list(dims),
+                                  attributes=attributes, overwrite=True, **kwargs)
+
+
+def create_frame_array(group, name: str, spec: ArraySpec, n_frames: int, chunk: int = DEFAULT_FRAME_CHUNK):
+    """Create a per-frame array of ``spec`` with ``n_frames`` rows, chunked along frames only."""
+    shape = (n_frames,) + spec.tail
+    chunks = (max(1, chunk),) + spec.tail
+    return create_array(group, name, shape, spec.dtype, spec.dims, spec.description, spec.units, chunks)
+
+
+def write_strings(group, name: str, values: Iterable[str], dim: str, description: str):
+    """Write a 1-D string array (variable-length UTF-8)."""
+    vals = np.array(list(values), dtype=str) if values else np.zeros((0,), dtype=str)
+    arr = create_array(group, name, (len(vals),), "str", (dim,), description)
+    if len(vals):
+        arr[:] = vals
+    return arr
+
+
+def write_array(group, name: str, values: np.ndarray, dims: Iterable[str], description: str,
+                units: str | None = None, attrs: dict | None = None, chunks: tuple[int, ...] | None = None):
+    """Write a whole (small) numeric array in one go."""
+    values = np.asarray(values)
+    arr = create_array(group, name, values.shape, values.dtype.str if values.dtype.kind != "b" else "bool",
+                       dims, description, units, chunks=chunks or (tuple(max(1, s) for s in values.shape) or None),
+                       attrs=attrs)
+    if values.size:
+        arr[...] = values
+    return arr
+
+
+def json_safe(obj: Any) -> Any:
+    """Attrs must be plain JSON: convert numpy scalars/arrays and tuples recursively."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    return obj
+
+
+# --------------------------------------------------------------------------- opening
+
+
+def store_exists(path: str | os.PathLike) -> bool:
+    """True when ``path`` holds a Zarr group (complete or not)."""
+    import zarr
+
+    try:
+        zarr.open_group(os.fspath(path), mode="r", use_consolidated=False)
+        return True
+    except Exception:
+        return False
+
+
+def hoi_attrs(group) -> dict:
+    """The root ``hoi`` attrs dict ({} when absent)."""
+    return dict(group.attrs.get("hoi", {}))
+
+
+def open_store(path: str | os.PathLike, mode: str = "r", require_complete: bool = True):
+    """Open a store and check it is a hoi store of schema 1 (and complete).
+
+    Raises :class:`StoreError` with the path and the reason otherwise. ``mode="r+"`` opens
+    for adding views; metadata is read without the consolidated copy so it is current.
+    """
+    import zarr
+
+    p = os.fspath(path)
+    try:
+        group = zarr.open_group(p, mode="r" if mode == "r" else "r+", use_consolidated=False)
+    except Exception as err:
+        raise StoreError(f"{p}: not a Zarr store ({type(err).__name__})") from None
+    attrs = hoi_attrs(group)
+    if not attrs:
+        raise StoreError(f"{p}: root attrs 'hoi': missing: not a hoi store")
+    schema = attrs.get("schema")
+    if schema != SCHEMA_VERSION:
+        raise StoreError(f"{p}: root attrs 'hoi.schema': this store has schema {schema!r}; "
+                         f"this hoi reads schema {SCHEMA_VERSION}")
+    if require_complete and not attrs.get("complete"):
+        state = "being written" if attrs.get("writing") else "incomplete"
+        raise StoreError(f"{p}: root attrs 'hoi.complete': the store is {state}; "
+                         "wait for the writer or rerun its command with --resume")
+    return group
+
+
+def split_groups(group) -> list[str]:
+    """Names of the splits present in a store, in train/val/test order."""
+    keys = set(group.group_keys())
+    return [s for s in SPLITS if s in keys] + sorted(k for k in keys if k not in SPLITS and k != "objects")
+
+
+def view_path(view: str) -> str:
+    """Normalise a view name: ``clean`` -> ``""``, ``perturbed/x`` and ``predictions/x`` as given."""
+    if view in ("", "clean", "gt"):
+        return ""
+    kind = view.split("/", 1)[0]
+    if kind not in VIEW_KINDS or "/" not in view:
+        raise StoreError(f"view {view!r}: a view is 'clean', 'perturbed/<name>' or 'predictions/<name>'")
+    return view
+
+
+def open_view(split_group, view: str, store_path: str = "", require_complete: bool = True):
+    """The group of ``view`` inside a split (the split group itself for the clean view)."""
+    vp = view_path(view)
+    if not vp:
+        return split_group
+    try:
+        g = split_group[vp]
+    except KeyError:
+        have = list_views(split_group)
+        raise StoreError(f"{store_path}: view {view!r}: does not exist in split "
+                         f"{split_group.basename!r} (views: {', '.join(have) or 'clean only'})") from None
+    if require_complete and not g.attrs.get("complete", False):
+        raise StoreError(f"{store_path}: view {view!r}: incomplete or being written; rerun its command with --resume")
+    return g
+
+
+def list_views(split_group) -> list[str]:
+    """``clean`` plus every ``perturbed/*`` and ``predictions/*`` view of a split."""
+    views = ["clean"]
+    keys = set(split_group.group_keys())
+    for kind in VIEW_KINDS:
+        if kind in keys:
+            views += [f"{kind}/{name}" for name in sorted(split_group[kind].group_keys())]
+    return views
+
+
+def consolidate(path: str | os.PathLike) -> None:
+    """Re-consolidate metadata (stale after any array is added)."""
+    import zarr
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        zarr.consolidate_metadata(os.fspath(path))
+
+
+def set_hoi_attrs(group, **updates: Any) -> dict:
+    """Merge ``updates`` into the root ``hoi`` attrs (plain JSON) and return them."""
+    attrs = hoi_attrs(group)
+    attrs.update(json_safe(updates))
+    group.attrs["hoi"] = attrs
+    return attrs
+
+
+def read_json_attr(group, key: str, default: Any = None) -> Any:
+    """An attr that may have been stored as a JSON string by older writers."""
+    value = group.attrs.get(key, default)
+    if isinstance(value, str):
+        try:
+            return json.loads(value)
+        except ValueError:
+            return value
+    return value

@@ -1,0 +1,1 @@
+"""pipelines: one module per command, composing hoidata's pure functions with dask."""

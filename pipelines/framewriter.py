@@ -1,0 +1,82 @@
+"""Append per-frame arrays to a split in whole chunks, resumably.
+
+Sequences arrive in a fixed order with lengths known only after they are computed,
+so frame offsets are cumulative. :class:`SplitWriter` buffers frames and writes only
+whole chunks (every chunk is written once, complete, by one writer: no
+read-modify-write, no two writers on a chunk). ``flushed`` (a multiple of the chunk
+size until the final flush) is what a resumed run can trust; frames below it are
+never rewritten.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hoidata.store import ArraySpec, create_frame_array
+
+
+class SplitWriter:
+    """Chunk-aligned appender for the per-frame arrays of one split (or view).
+
+    Parameters
+    ----------
+    group : the zarr group of the split.
+    specs : array name -> :class:`ArraySpec`.
+    chunk : frames per chunk.
+    flushed : frames already on disk (from the ledger when resuming).
+    start : absolute frame index of the first frame that will be appended
+        (``<= flushed`` when resuming: frames below ``flushed`` are dropped, not rewritten).
+    """
+
+    def __init__(self, group, specs: dict[str, ArraySpec], chunk: int, flushed: int = 0, start: int = 0,
+                 create: bool = True):
+        self.group = group
+        self.specs = specs
+        self.chunk = int(chunk)
+        self.flushed = int(flushed)
+        self.buf_start = int(start)
+        self.total = int(start)
+        self._parts: dict[str, list[np.ndarray]] = {name: [] for name in specs}
+        if create:
+            for name, spec in specs.items():
+                create_frame_array(group, name, spec, 0, self.chunk)
+        self._arrays = {name: group[name] for name in specs}
+
+    def append(self, arrays: dict[str, np.ndarray]) -> int:
+        """Buffer ``n`` frames (every spec'd array, same length); returns their absolute offset."""
+        lengths = {len(arrays[name]) for name in self.specs}
+        if len(lengths) != 1:
+            raise ValueError(f"arrays of different lengths: {sorted(lengths)}")
+        n = lengths.pop()
+        offset = self.total
+        for name, spec in self.specs.items():
+            self._parts[name].append(np.asarray(arrays[name], dtype=spec.dtype))
+        self.total += n
+        return offset
+
+    def flush(self, final: bool = False) -> int:
+        """Write every whole chunk buffered (all frames when ``final``); returns ``flushed``."""
+        end = self.total if final else (self.total // self.chunk) * self.chunk
+        if end <= self.flushed:
+            if final:
+                self._resize(self.total)
+            return self.flushed
+        lo = max(self.flushed, self.buf_start)
+        self._resize(max(end, self.total if final else end))
+        for name in self.specs:
+            parts = self._parts[name]
+            if not parts:
+                continue
+            data = np.concatenate(parts, axis=0)
+            self._arrays[name][lo:end] = data[lo - self.buf_start:end - self.buf_start]
+            rest = data[end - self.buf_start:]
+            self._parts[name] = [rest] if len(rest) else []
+        self.buf_start = end
+        self.flushed = end
+        return self.flushed
+
+    def _resize(self, n: int) -> None:
+        for name, spec in self.specs.items():
+            arr = self._arrays[name]
+            if arr.shape[0] != n:
+                arr.resize((n,) + spec.tail)

@@ -1,0 +1,58 @@
+"""A small JSON ledger inside a store that a resumed run trusts.
+
+Written atomically (temp file + rename) after each step, so a kill at any moment
+leaves either the old or the new ledger. Removed when the command completes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any
+
+import fsspec
+
+LEDGER_NAME = ".hoi-ledger.json"
+
+
+def _is_local(path: str) -> bool:
+    return "://" not in path or path.startswith("file://")
+
+
+def ledger_path(store: str | os.PathLike, name: str = LEDGER_NAME) -> str:
+    s = os.fspath(store).rstrip("/")
+    return f"{s}/{name}"
+
+
+def read_ledger(store: str | os.PathLike, name: str = LEDGER_NAME) -> dict[str, Any] | None:
+    """The ledger dict, or None when there is none (or it is unreadable)."""
+    p = ledger_path(store, name)
+    try:
+        with fsspec.open(p, "r") as fh:
+            return json.load(fh)
+    except (FileNotFoundError, ValueError):
+        return None
+
+
+def write_ledger(store: str | os.PathLike, data: dict[str, Any], name: str = LEDGER_NAME) -> None:
+    """Atomically replace the ledger with ``data``."""
+    p = ledger_path(store, name)
+    text = json.dumps(data, sort_keys=True)
+    if _is_local(p):
+        local = p[len("file://"):] if p.startswith("file://") else p
+        tmp = f"{local}.tmp-{os.getpid()}"
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, local)
+    else:  # object stores replace whole objects on put
+        with fsspec.open(p, "w") as fh:
+            fh.write(text)
+
+
+def remove_ledger(store: str | os.PathLike, name: str = LEDGER_NAME) -> None:
+    p = ledger_path(store, name)
+    fs, _, paths = fsspec.get_fs_token_paths(p)
+    if fs.exists(paths[0]):
+        fs.rm(paths[0])

@@ -1,0 +1,430 @@
+"""`hoi prepare grab`: a GRAB root -> a chunked Zarr store (schema v1), on dask, resumable.
+
+One task per sequence file computes the clean-view frames of its hands
+(:func:`hoidata.clean_view.hand_frames`) on a worker; this process consumes the
+results in file order and appends them to each split with a :class:`SplitWriter`
+(whole chunks, one writer), so the store does not depend on the number of workers.
+A ledger inside the store records what is safely on disk; ``--resume`` continues
+from it and produces the same bytes as an uninterrupted run. The root attr
+``hoi.complete`` is set only after every array is written.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import shutil
+import time
+import uuid
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoidata import __version__
+from hoidata.clean_view import HandFrames, ProtocolParams, hand_frames
+from hoidata.clips import window_starts
+from hoidata.errors import HoiError, InputError, StoreError
+from hoidata.grab import GrabRoot, find_grab_root, load_hand_template, load_mesh, read_grab_sequence
+from hoidata.mano import ManoLayer, load_mano
+from hoidata.objects import ObjectTable, build_object_table
+from hoidata import store as st
+
+from .framewriter import SplitWriter
+from .ledger import read_ledger, remove_ledger, write_ledger
+from .progress import progress_bar
+from .runner import dask_client, run_in_order
+
+#: TOCH / HST-Net split of GRAB by object (DESIGN section 3); every other object is train.
+DEFAULT_SPLITS = {
+    "test": ["mug", "wineglass", "camera", "binoculars", "fryingpan", "toothpaste"],
+    "val": ["apple", "toothbrush", "elephant", "hand"],
+}
+SYNTHETIC_MARKER = "hoi-synthetic.json"
+
+
+@dataclass(frozen=True)
+class PrepareParams:
+    """Every parameter that shapes the store (recorded in root attrs ``hoi.prepare``)."""
+
+    step: int = 4
+    hands: str = "both"
+    max_distance: float = 0.15
+    points: int = 8000
+    window: int = 30
+    stride: int = 15
+    splits: dict = field(default_factory=dict)
+    subjects: tuple = ()
+    seed: int = 0
+    chunk: int = st.DEFAULT_FRAME_CHUNK
+    skip_bad: bool = False
+
+    def protocol(self) -> ProtocolParams:
+        return ProtocolParams(step=self.step, max_distance=self.max_distance, window=self.window, stride=self.stride)
+
+    def hand_list(self) -> tuple[str, ...]:
+        return {"both": ("right", "left"), "right": ("right",), "left": ("left",)}[self.hands]
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["subjects"] = list(self.subjects)
+        return st.json_safe(d)
+
+
+def load_splits(path: str | os.PathLike | None) -> dict[str, list[str]]:
+    """Read a ``--splits`` JSON file (split -> object names); None -> the default split."""
+    if path is None:
+        return {}
+    try:
+        with open(path) as fh:
+            data = json.load(fh)
+    except OSError as err:
+        raise InputError(path, None, f"cannot read splits file: {err.strerror or err}") from None
+    except ValueError as err:
+        raise InputError(path, None, f"not JSON: {err}") from None
+    if not isinstance(data, dict) or not all(isinstance(v, list) and all(isinstance(x, str) for x in v)
+                                             for v in data.values()):
+        raise InputError(path, None, "expected a JSON object mapping split name -> list of object names")
+    for name in data:
+        if not name.isidentifier():
+            raise InputError(path, name, "split names must be simple identifiers (train, val, test, ...)")
+    return {k: list(v) for k, v in data.items()}
+
+
+def split_of(object_name: str, splits: dict[str, list[str]]) -> str | None:
+    """The split an object belongs to; None when a custom split file leaves it out."""
+    if not splits:
+        for split, names in DEFAULT_SPLITS.items():
+            if object_name in names:
+                return split
+        return "train"
+    for split, names in splits.items():
+        if object_name in names:
+            return split
+    return None
+
+
+# --------------------------------------------------------------------------- worker side
+
+
+@functools.lru_cache(maxsize=4)
+def _layer(mano_path: str, side: str) -> ManoLayer:
+    import torch
+
+    torch.set_num_threads(1)  # one thread per dask worker process: no oversubscription
+    return ManoLayer(load_mano(mano_path, side), use_pca=True, num_pca_comps=24, flat_hand_mean=True)
+
+
+@functools.lru_cache(maxsize=64)
+def _tree(points_bytes: bytes):
+    from hoidata.features import object_tree
+
+    return object_tree(np.frombuffer(points_bytes, dtype=np.float32).reshape(-1, 3))
+
+
+@functools.lru_cache(maxsize=64)
+def _template(path: str, source: str, field_name: str) -> np.ndarray:
+    return load_hand_template(path, source, field_name)
+
+
+def process_grab_file(task: dict) -> list[HandFrames]:
+    """Worker task: one GRAB sequence file -> the clean-view frames of each requested hand."""
+    params: PrepareParams = task["params"]
+    root = GrabRoot(Path(task["root"]), Path(task["root"]), "root")
+    seq = read_grab_sequence(task["file"], root, hands=params.hand_list(), step=params.step)
+    out = []
+    src = str(seq.path)
+    idx = np.arange(0, seq.n_frames, params.step)
+    for hand in params.hand_list():
+        h = seq.hands[hand]
+        keep = ~seq.other_touch(hand)
+        sf = idx[keep]
+        key = "rhand" if hand == "right" else "lhand"
+        tmpl = _template(str(h.vtemp), src, f"{key}.vtemp")
+        points = task["points"][hand]
+        meta = {"name": seq.name, "subject": seq.subject, "object_name": seq.object_name,
+                "intent": seq.intent, "hand": hand, "source_fps": seq.framerate, "vtemp": str(h.vtemp)}
+        frames = hand_frames(
+            hand=hand, source_frames=sf, global_orient=h.global_orient[sf], hand_pose=h.hand_pose[sf],
+            transl=h.transl[sf], object_rotvec=seq.object_rotvec[sf], object_transl=seq.object_transl[sf],
+            layer=_layer(task["mano"], hand), v_template=tmpl, betas=None,
+            object_entry=task["entries"][hand], tree=_tree(points.tobytes()), params=params.protocol(), meta=meta)
+        frames.counts["source_frames"] = int(seq.n_frames)
+        frames.counts["dropped_other_hand"] = int((~keep).sum())
+        out.append(frames)
+    return out
+
+
+# --------------------------------------------------------------------------- client side
+
+
+def _params_hash(params: PrepareParams, mano_sha: dict) -> str:
+    text = json.dumps({"params": params.to_json(), "mano": mano_sha}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _remove_store(path: str) -> None:
+    if "://" in path and not path.startswith("file://"):
+        import fsspec
+
+        fs, _, paths = fsspec.get_fs_token_paths(path)
+        if fs.exists(paths[0]):
+            fs.rm(paths[0], recursive=True)
+    elif os.path.exists(path):
+        shutil.rmtree(path)
+
+
+def _write_objects(group, table: ObjectTable, paths: dict[str, str]) -> None:
+    g = group.require_group("objects")
+    g.attrs["description"] = ("object entries shared by all splits; entry 2k is an object, 2k+1 its mirror "
+                              "(points x-negated, faces re-wound) used by left-hand frames")
+    st.write_strings(g, "names", table.names, "object", "object name (GRAB: text before the first _ of the file)")
+    st.write_array(g, "mirrored", table.mirrored, ("object",), "entry is the x -> -x mirror of the object")
+    st.write_array(g, "points", table.points, ("object", "point", "xyz"),
+                   "surface samples in the object's local frame (area-weighted, seeded)", "m",
+                   chunks=(1,) + table.points.shape[1:])
+    st.write_array(g, "normals", table.normals, ("object", "point", "xyz"), "unit outward normals of the samples",
+                   chunks=(1,) + table.normals.shape[1:])
+    vo = np.cumsum([0] + [len(v) for v in table.mesh_vertices]).astype(np.int64)
+    fo = np.cumsum([0] + [len(f) for f in table.mesh_faces]).astype(np.int64)
+    st.write_array(g, "mesh_vertices", np.concatenate(table.mesh_vertices).astype(np.float32),
+                   ("mesh_vertex", "xyz"), "full object meshes, ragged: rows mesh_vertex_offsets[o]:[o+1]", "m")
+    st.write_array(g, "mesh_faces", np.concatenate(table.mesh_faces).astype(np.int32), ("mesh_face", "corner"),
+                   "triangles, indices local to each object's vertices; rows mesh_face_offsets[o]:[o+1]")
+    st.write_array(g, "mesh_vertex_offsets", vo, ("object_edge",), "start row of each object's vertices (O+1)")
+    st.write_array(g, "mesh_face_offsets", fo, ("object_edge",), "start row of each object's faces (O+1)")
+    g.attrs["source_meshes"] = paths
+
+
+def _write_split_tables(group, split: str, records: list[dict], params: PrepareParams,
+                        templates: dict[int, list]) -> dict:
+    """sequences/*, clips/*, windows/* of a split from the ledger records."""
+    g = group[split]
+    rows = [r for r in records if r["n"] > 0]
+    seqg = g.require_group("sequences")
+    seqg.attrs["description"] = "one row per source sequence and hand; frame/sequence indexes these rows"
+    for key, desc in (("name", "sequence name, e.g. s1/mug_drink_1"), ("subject", "subject id"),
+                      ("object_name", "object name"), ("intent", "motion intent"),
+                      ("hand", "right or left (left frames are mirrored)")):
+        st.write_strings(seqg, key, [r["meta"][key] for r in rows], "sequence", desc)
+    st.write_array(seqg, "source_fps", np.array([r["meta"]["source_fps"] for r in rows], np.float64),
+                   ("sequence",), "frame rate of the source file", "Hz")
+    tmpl = np.array([templates[r["row"]] for r in rows], np.float32).reshape(len(rows), 778, 3)
+    st.write_array(seqg, "v_template", tmpl, ("sequence", "vertex", "xyz"),
+                   "MANO v_template used for this sequence (the subject's hand mesh, not mirrored)", "m",
+                   chunks=(max(1, min(len(rows), 64)), 778, 3))
+    st.write_array(seqg, "betas", np.zeros((len(rows), 10), np.float32), ("sequence", "beta"),
+                   "MANO shape coefficients (GRAB: zeros; the template carries the shape)")
+    cs, cl = [], []
+    for r in rows:
+        for s, length in r["clips"]:
+            cs.append(r["offset"] + s)
+            cl.append(length)
+    cs_a, cl_a = np.array(cs, np.int64), np.array(cl, np.int64)
+    cg = g.require_group("clips")
+    cg.attrs["description"] = "maximal runs of frames of one sequence and hand, consecutive after downsampling"
+    st.write_array(cg, "start", cs_a, ("clip",), "first frame of the clip (index into this split's frames)")
+    st.write_array(cg, "length", cl_a, ("clip",), "frames in the clip (>= window length)")
+    ws = window_starts(cs_a, cl_a, params.window, params.stride)
+    wg = g.require_group("windows")
+    st.write_array(wg, "start", ws, ("window",), "first frame of each training window",
+                   attrs={"length": params.window, "stride": params.stride})
+    wg.attrs.update({"length": params.window, "stride": params.stride})
+    total = int(sum(r["n"] for r in rows))
+    return {"frames": total, "sequences": len(rows), "clips": int(len(cs_a)), "windows": int(len(ws))}
+
+
+def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os.PathLike, *,
+                 params: PrepareParams | None = None, workers: int | None = None, scheduler: str | None = None,
+                 resume: bool = False, overwrite: bool = False, show_progress: bool | None = None,
+                 log=print, _fail_after: int | None = None) -> dict:
+    """Convert a GRAB root into a store at ``out``; returns a summary dict.
+
+    ``_fail_after`` (tests only) raises after that many files have been consumed, to
+    simulate a crash between writes.
+    """
+    params = params or PrepareParams()
+    out = os.fspath(out)
+    t0 = time.perf_counter()
+    groot = find_grab_root(root)
+    log(f"GRAB root: {groot.root} (given as {groot.found_as})")
+    files = groot.sequences(list(params.subjects) or None)
+    if not files:
+        raise InputError(groot.grab_dir, None, "no sequence files (grab/s*/<obj>_<intent>*.npz)")
+    models = {side: load_mano(mano, side) for side in params.hand_list()}
+    mano_sha = {side: m.sha256 for side, m in models.items()}
+    phash = _params_hash(params, mano_sha)
+
+    # which files go where
+    plan = []
+    excluded = []
+    for f in files:
+        obj = f.name.split("_", 1)[0]
+        split = split_of(obj, params.splits)
+        if split is None:
+            excluded.append(str(f.relative_to(groot.grab_dir)))
+            continue
+        plan.append((f, obj, split))
+    if not plan:
+        raise InputError(params.splits and "--splits" or groot.grab_dir, None, "no sequence belongs to any split")
+    split_names = [s for s in (list(params.splits) or list(st.SPLITS))]
+
+    # the store: fresh, resumed or refused
+    exists = st.store_exists(out)
+    if not exists and os.path.isdir(out) and os.listdir(out):
+        raise StoreError(f"{out}: exists and is not a hoi store; refusing to write into it")
+    ledger = read_ledger(out) if exists else None
+    if exists and not overwrite:
+        group = st.open_store(out, mode="r+", require_complete=False)
+        attrs = st.hoi_attrs(group)
+        if attrs.get("complete") and not resume:
+            raise StoreError(f"{out}: a complete store already exists; use --overwrite to replace it "
+                             "(or --resume to check it is complete)")
+        if attrs.get("complete") and resume:
+            log(f"{out}: already complete; nothing to do")
+            return {"store": out, "already_complete": True}
+        if not resume:
+            raise StoreError(f"{out}: an incomplete store exists (an interrupted run?); "
+                             "rerun with --resume to finish it or --overwrite to start again")
+        if attrs.get("params_hash") != phash:
+            raise StoreError(f"{out}: root attrs 'hoi.params_hash': the store was started with other "
+                             "parameters or MANO files; use the same options or --overwrite")
+    else:
+        if overwrite and exists:
+            _remove_store(out)
+        ledger = None
+    import zarr
+
+    if ledger is None:
+        group = zarr.open_group(out, mode="w")
+        # objects first: every frame refers to them
+        meshes, mesh_paths = {}, {}
+        for _, obj, _ in plan:
+            if obj in meshes:
+                continue
+            rel = f"tools/object_meshes/contact_meshes/{obj}.ply"
+            p = groot.root / rel
+            if not p.is_file():
+                raise InputError(p, "object.object_mesh", f"object mesh for {obj!r} does not exist")
+            m = load_mesh(p, p, "object mesh")
+            meshes[obj] = (np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64))
+            mesh_paths[obj] = rel
+        table = build_object_table(meshes, params.points, params.seed)
+        _write_objects(group, table, mesh_paths)
+        st.set_hoi_attrs(group, schema=st.SCHEMA_VERSION,
+                         dataset="synthetic" if (groot.root / SYNTHETIC_MARKER).exists() else "grab",
+                         source_layout="grab", created_by=f"hoi {__version__}", source=str(Path(root).resolve()),
+                         mano=mano_sha, prepare=params.to_json(), params_hash=phash,
+                         fps=None, complete=False, writing=True)
+        for split in split_names:
+            sg = group.require_group(split)
+            sg.attrs["description"] = f"the {split} split; this group is the clean (ground-truth) view"
+            pg = sg.require_group("hand/params")
+            pg.attrs.update({"layer": "smplx MANO", "use_pca": True, "num_pca_comps": 24, "flat_hand_mean": True,
+                             "betas": "zeros: the subject's template (sequences/v_template) carries the shape",
+                             "left": "left-hand frames hold MANO_LEFT parameters; their vertices are mirrored"})
+            SplitWriter(sg, st.FRAME_SPECS, params.chunk)  # creates the empty arrays
+        ledger = {"params_hash": phash, "files_done": 0, "splits": {s: {"flushed": 0, "records": []}
+                                                                     for s in split_names}, "skipped": []}
+        write_ledger(out, ledger)
+    else:
+        group = zarr.open_group(out, mode="r+")
+        log(f"resuming {out}: {ledger['files_done']} of {len(plan)} files done before")
+
+    objects = group["objects"]
+    names = list(objects["names"][:])
+    mirrored = objects["mirrored"][:]
+    points = objects["points"]
+    entry_of = {(n, bool(m)): i for i, (n, m) in enumerate(zip(names, mirrored))}
+
+    # trust only what is flushed: records wholly below 'flushed' survive, the rest is redone
+    resume_from = ledger["files_done"]
+    for split, sd in ledger["splits"].items():
+        safe = [r for r in sd["records"] if r["offset"] + r["n"] <= sd["flushed"]]
+        if len(safe) < len(sd["records"]):
+            first_unsafe = sd["records"][len(safe)]["file_index"]
+            resume_from = min(resume_from, first_unsafe)
+    for split, sd in ledger["splits"].items():
+        sd["records"] = [r for r in sd["records"] if r["file_index"] < resume_from]
+    ledger["skipped"] = [s for s in ledger["skipped"] if s["file_index"] < resume_from]
+    ledger["files_done"] = resume_from
+    writers = {}
+    for split, sd in ledger["splits"].items():
+        start = sd["records"][-1]["offset"] + sd["records"][-1]["n"] if sd["records"] else 0
+        writers[split] = SplitWriter(group[split], st.FRAME_SPECS, params.chunk, flushed=sd["flushed"],
+                                     start=start, create=False)
+
+    tasks = []
+    for i, (f, obj, split) in enumerate(plan):
+        tasks.append({"file": str(f), "root": str(groot.root), "mano": os.fspath(mano),
+                      "params": params, "split": split,
+                      "entries": {h: entry_of[(obj, h == "left")] for h in params.hand_list()},
+                      "points": {h: np.asarray(points[entry_of[(obj, h == "left")]]) for h in params.hand_list()}})
+    todo = list(range(resume_from, len(tasks)))
+
+    def on_error(i: int, exc: BaseException) -> bool:
+        return params.skip_bad and isinstance(exc, InputError)
+
+    counts: dict[str, int] = {}
+    src_frames = 0
+    consumed = 0
+    with dask_client(workers, scheduler) as client, \
+            progress_bar("prepare grab", len(tasks), unit="sequences", enabled=show_progress,
+                         rate_label="source frames") as advance:
+        advance(resume_from)
+        run = run_in_order(client, process_grab_file, [tasks[i] for i in todo],
+                           key_prefix=f"hoi-prepare-{uuid.uuid4().hex[:8]}", on_error=on_error)
+        for j, result in run:
+            i = todo[j]
+            if isinstance(result, BaseException):
+                ledger["skipped"].append({"file_index": i, "file": tasks[i]["file"], "error": str(result)})
+                log(f"skipped: {result}")
+            else:
+                split = tasks[i]["split"]
+                sd = ledger["splits"][split]
+                for hf in result:
+                    for k, v in hf.counts.items():
+                        counts[k] = counts.get(k, 0) + v
+                    row = sum(1 for r in sd["records"] if r["n"] > 0)
+                    rec = {"file_index": i, "n": hf.n, "clips": hf.clips, "meta": hf.meta, "row": row,
+                           "offset": writers[split].total}
+                    if hf.n:
+                        arrays = dict(hf.arrays)
+                        arrays["frame/sequence"] = np.full(hf.n, row, np.int32)
+                        writers[split].append(arrays)
+                    sd["records"].append(rec)
+                src_frames += result[0].counts.get("source_frames", 0) if result else 0
+            for split, w in writers.items():
+                ledger["splits"][split]["flushed"] = w.flush()
+            ledger["files_done"] = i + 1
+            write_ledger(out, ledger)
+            consumed += 1
+            advance(1, frames=src_frames)
+            src_frames = 0
+            if _fail_after is not None and consumed >= _fail_after:
+                raise RuntimeError("injected failure (test)")
+
+    # finalise: tails, tables, attrs, consolidated metadata; then the ledger goes
+    summary: dict[str, Any] = {"store": out, "splits": {}}
+    for split, w in writers.items():
+        ledger["splits"][split]["flushed"] = w.flush(final=True)
+        templates = {r["row"]: _template(r["meta"]["vtemp"], r["meta"]["name"], "vtemp")
+                     for r in ledger["splits"][split]["records"] if r["n"] > 0}
+        summary["splits"][split] = _write_split_tables(group, split, ledger["splits"][split]["records"], params,
+                                                       templates)
+    fps = sorted({r["meta"]["source_fps"] for sd in ledger["splits"].values() for r in sd["records"]})
+    if len(fps) > 1:
+        log(f"warning: source frame rates differ ({fps}); root attr fps is that of the first")
+    st.set_hoi_attrs(group, fps=(fps[0] / params.step) if fps else None,
+                     skipped=[{"file": s["file"], "error": s["error"]} for s in ledger["skipped"]],
+                     excluded=excluded, complete=True, writing=False)
+    st.consolidate(out)
+    remove_ledger(out)
+    summary["skipped"] = [s["file"] for s in ledger["skipped"]]
+    summary["excluded"] = excluded
+    summary["counts"] = counts
+    summary["elapsed_s"] = time.perf_counter() - t0
+    return summary

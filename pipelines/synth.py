@@ -1,0 +1,37 @@
+"""`hoi synth grab`: write the embedded synthetic GRAB-format dataset."""
+
+from __future__ import annotations
+
+import os
+
+from hoidata.synth.grab import write_grab_root
+
+from .progress import progress_bar
+
+
+def synth_grab(out: str | os.PathLike, *, subjects: int = 2, sequences_per_subject: int = 6,
+               frames: int = 480, seed: int = 0, full_size: bool = False,
+               show_progress: bool | None = None) -> dict:
+    """Write a synthetic GRAB root (``grab/``, ``tools/``, ``mano/``) at ``out``.
+
+    Returns the generator's summary (paths, counts, seed).
+    """
+    total = subjects * sequences_per_subject
+    with progress_bar("synth grab", total, unit="sequences", enabled=show_progress) as advance:
+        summary = write_grab_root(out, subjects=subjects, sequences_per_subject=sequences_per_subject,
+                                  frames=frames, seed=seed, full_size=full_size,
+                                  progress=lambda done, tot: advance(1))
+    mark_synthetic(out, summary)
+    return summary
+
+
+def mark_synthetic(out: str | os.PathLike, summary: dict) -> None:
+    """Leave a marker so `hoi prepare` records dataset 'synthetic' rather than 'grab'."""
+    import json
+
+    from .prepare import SYNTHETIC_MARKER
+
+    with open(os.path.join(os.fspath(out), SYNTHETIC_MARKER), "w") as fh:
+        json.dump({"generator": "hoi synth grab", "summary": {k: v for k, v in summary.items()
+                                                               if isinstance(v, (int, float, str))}}, fh,
+                  indent=2, sort_keys=True)

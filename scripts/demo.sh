@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# The main job end to end on the embedded synthetic dataset (run by `make demo`).
+set -euo pipefail
+OUT=${OUT:-demo-out}
+HOI=${HOI:-.venv/bin/hoi}
+mkdir -p "$OUT"
+echo "== 1. synthetic GRAB-layout dataset and MANO-format model -> $OUT/grab-synth"
+$HOI synth grab "$OUT/grab-synth" --seed 0
+echo "== 2. load the MANO model (restricted unpickler, no chumpy)"
+$HOI mano "$OUT/grab-synth/mano"
+echo "== 3. prepare the store -> $OUT/grab.zarr"
+$HOI prepare grab "$OUT/grab-synth" --mano "$OUT/grab-synth/mano" --out "$OUT/grab.zarr" --overwrite --workers 2
+echo "== 4. inspect and validate"
+$HOI inspect "$OUT/grab.zarr"
+$HOI validate "$OUT/grab.zarr"
+echo
+echo "demo output: $OUT/ (grab-synth/ = source files, grab.zarr = the store)"
