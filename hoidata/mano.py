@@ -250,11 +250,12 @@ class ManoLayer:
     use_pca : hand pose as PCA coefficients (GRAB: True, 24 comps) or full 45-D axis-angle (HO3D).
     num_pca_comps : number of PCA components when ``use_pca``.
     flat_hand_mean : GRAB and HO3D use True (pose zero = flat hand).
-    block : frames per smplx call; bounds memory for any N.
+    block : frames per smplx call; bounds memory for any N (128 was fastest on 2 CPU cores,
+        see benchmarks/mano_forward.py).
     """
 
     def __init__(self, model: ManoModel, *, use_pca: bool = True, num_pca_comps: int = 24,
-                 flat_hand_mean: bool = True, block: int = 1024, device: str = "cpu"):
+                 flat_hand_mean: bool = True, block: int = 128, device: str = "cpu"):
         import smplx  # heavy: import only when a layer is built
         import torch
         from smplx.utils import Struct

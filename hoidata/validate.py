@@ -60,7 +60,12 @@ def validate_store(path: str | os.PathLike, sample: int = 64, seed: int = 0, tol
     _check_dims(obj, "objects", problems)
 
     for split in st.split_groups(group):
-        _validate_split(group[split], split, n_obj, mirrored, points, attrs, problems, sample, seed, tol)
+        before = len(problems)
+        try:
+            _validate_split(group[split], split, n_obj, mirrored, points, attrs, problems, sample, seed, tol)
+        except Exception as err:  # damaged data found past the chunk scan: report, never crash
+            if len(problems) == before:
+                problems.append(f"{split}: unreadable data ({type(err).__name__}: {err})")
     return problems
 
 
@@ -187,9 +192,11 @@ def _validate_split(g, split: str, n_obj: int, mirrored: np.ndarray, points: np.
                 problems.append(f"{split}/{vname}/{name}: {vg[name].shape[0]} frames, the split has {F}")
         if not len(frames):
             continue
-        verts = vg["hand/verts"].get_orthogonal_selection((frames,)).astype(np.float64)
-        off = vg["features/closest_offset"].get_orthogonal_selection((frames,)).astype(np.float64)
-        idx = vg["features/closest_index"].get_orthogonal_selection((frames,))
+        # brute force on a random subset of vertices of each sampled frame (all pairs is costly)
+        vsel = np.sort(rng.choice(778, size=96, replace=False))
+        verts = vg["hand/verts"].get_orthogonal_selection((frames, vsel)).astype(np.float64)
+        off = vg["features/closest_offset"].get_orthogonal_selection((frames, vsel)).astype(np.float64)
+        idx = vg["features/closest_index"].get_orthogonal_selection((frames, vsel))
         R = g["object/rotation"].get_orthogonal_selection((frames,)).astype(np.float64)
         t = g["object/translation"].get_orthogonal_selection((frames,)).astype(np.float64)
         posed = pose_points(points[objf[frames]].astype(np.float64), R, t)  # (n, P, 3)

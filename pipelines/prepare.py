@@ -317,7 +317,8 @@ def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os
         st.set_hoi_attrs(group, schema=st.SCHEMA_VERSION,
                          dataset="synthetic" if (groot.root / SYNTHETIC_MARKER).exists() else "grab",
                          source_layout="grab", created_by=f"hoi {__version__}", source=str(Path(root).resolve()),
-                         mano=mano_sha, prepare=params.to_json(), params_hash=phash,
+                         mano=mano_sha, mano_paths={side: m.path for side, m in models.items()},
+                         prepare=params.to_json(), params_hash=phash,
                          fps=None, complete=False, writing=True)
         for split in split_names:
             sg = group.require_group(split)

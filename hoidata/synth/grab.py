@@ -237,6 +237,12 @@ class _HandFrame:
     finger_dir: np.ndarray   # (3,) local, unit, wrist -> middle fingertip, orthogonal to palm_normal
     thumb_dir: np.ndarray    # (3,) local, unit
     radius: float            # bounding radius about palm_centre (all closures)
+    fingers: np.ndarray      # ids of the vertices not on the palm
+    part: np.ndarray         # (778,) MANO joint owning each vertex
+
+    def index(self, closure: float) -> int:
+        """Index of the grid closure nearest to ``closure``."""
+        return int(np.abs(self.closures - closure).argmin())
 
 
 class _HandKit:
@@ -269,7 +275,7 @@ class _HandKit:
     def frame(self, key: str, template: np.ndarray) -> _HandFrame:
         if key in self.frames:
             return self.frames[key]
-        closures = np.linspace(0.0, 1.0, 21)
+        closures = np.linspace(0.0, 1.0, 41)
         coeffs = np.stack([np.asarray(grasp_pose_coefficients(float(c), N_COMPS), np.float64) for c in closures])
         n = len(closures)
         verts, joints = self.layer(np.zeros((n, 3)), coeffs, np.zeros((n, 3)), v_template=template)
@@ -286,7 +292,8 @@ class _HandKit:
         pc = pc + pn * max(0.0, float(((verts[0, palm_ids] - pc) @ pn).max()))
         thumb = _unit(verts[0, tips[0]] - J0)
         radius = float(np.linalg.norm(verts - pc, axis=2).max())
-        hf = _HandFrame(template, J0, closures, coeffs, verts, pc, pn, fd, thumb, radius)
+        hf = _HandFrame(template, J0, closures, coeffs, verts, pc, pn, fd, thumb, radius,
+                        np.flatnonzero(self.part != 0), self.part)
         self.frames[key] = hf
         return hf
 
@@ -347,36 +354,83 @@ class _Ray:
         return float(lam.max())
 
 
-def _find_grasp(hf: _HandFrame, tree: cKDTree, ray: _Ray, site: np.ndarray, R: np.ndarray,
-                table_z: float, candidates=(10, 13, 15, 17, 19, 20),
+_DISTAL_PARTS = (2, 3, 5, 6, 8, 9, 11, 12, 14, 15)  # middle and distal phalanges (MANO joint ids)
+_DIGIT_OF_PART = np.array([-1, 0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3, 4, 4, 4])
+MAX_PENETRATION = 0.002
+
+
+def _find_grasp(hf: _HandFrame, tree: cKDTree, normals: np.ndarray, ray: _Ray, site: np.ndarray,
+                R: np.ndarray, table_z: float, preshapes=(0.0, 0.2, 0.4), lift_for_table: bool = False,
                 obstacles: cKDTree | None = None) -> _Grasp | None:
-    """Best closure (feasible first, then most vertices within 5 mm of the surface) among
-    ``candidates`` for the hand with rotation R whose palm centre moves along the line through
-    ``site`` in direction ``ray.d``, stopped at first contact (nearest vertex ``GRASP_CLEARANCE``
-    from the surface samples)."""
+    """A grasp for the hand with rotation R whose palm centre moves along the line through
+    ``site`` in direction ``ray.d``.
+
+    For each pre-shape closure: stop the hand at first contact (nearest vertex
+    ``GRASP_CLEARANCE`` from the surface samples of ``tree``, outward ``normals``), then close
+    the fingers until the middle/distal phalanges of two digits reach the surface, or until
+    closing further would push a vertex deeper than ``MAX_PENETRATION`` into the object or
+    under the table. The best grasp is the feasible one (above the table, clear of
+    ``obstacles``) with the most vertices within 5 mm of the surface. With ``lift_for_table``
+    a placement that would go under the table is moved up and searched again.
+    """
     d = ray.d
-    P0 = site - R @ hf.palm_centre
+    up = np.array([0.0, 0.0, 1.0])
     best = None
-    for ci in candidates:
-        local = hf.verts[ci]
-        pts = local @ R.T + P0
-        lam = ray.first_contact(pts)
+    digit = _DIGIT_OF_PART[hf.part]
+    distal = np.isin(hf.part, _DISTAL_PARTS)
+    for c0 in preshapes:
+        i0 = hf.index(c0)
+        site_k = np.asarray(site, float)
+        lam = -math.inf
+        for _ in range(4):
+            P0 = site_k - R @ hf.palm_centre
+            pts = hf.verts[i0] @ R.T + P0
+            lam = ray.first_contact(pts)
+            if not np.isfinite(lam):
+                break
+            P = P0 - lam * d
+            zmin0 = float((pts - lam * d)[:, 2].min())
+            if lift_for_table and zmin0 < table_z + 0.001 and site_k[2] < table_z + 0.3:
+                site_k = site_k + up * (table_z + 0.003 - zmin0)
+                continue
+            break
         if not np.isfinite(lam):
             continue
-        P = P0 - lam * d
-        world = pts - lam * d
-        zmin = float(world[:, 2].min())
+        # close the fingers from the pre-shape
+        later = hf.verts[i0:] @ R.T + P  # (K, 778, 3)
+        K = len(later)
+        flat = later.reshape(-1, 3)
+        dist, idx = tree.query(flat, k=1, distance_upper_bound=0.01)
+        near = np.isfinite(dist)
+        sd = np.full(len(flat), np.inf)
+        j = idx[near]
+        sd[near] = np.einsum("ij,ij->i", flat[near] - tree.data[j], normals[j])
+        dist = dist.reshape(K, -1)
+        sd = sd.reshape(K, -1)
+        pen = np.where(np.isfinite(sd), -sd, -np.inf).max(axis=1)
+        zmin = later[:, :, 2].min(axis=1)
+        touching = (dist <= GRASP_CLEARANCE) & distal[None, :]
+        n_digits = np.array([len(np.unique(digit[row])) for row in touching])
+        bad = (pen > MAX_PENETRATION) | (zmin < table_z + 0.001)
+        bad[0] = False
+        stop = np.flatnonzero(bad)
+        last_ok = (int(stop[0]) - 1) if len(stop) else K - 1
+        done = np.flatnonzero(n_digits[1:last_ok + 1] >= 2)
+        k = int(done[0]) + 1 if len(done) else last_ok
+        ci = i0 + k
+        world = later[k]
         dist, _ = tree.query(world, k=1, distance_upper_bound=CONTACT_RADIUS)
         n_close = int(np.isfinite(dist).sum())
         gap = float(dist.min()) if np.isfinite(dist).any() else CONTACT_RADIUS
-        ok = zmin >= table_z + 0.001
+        ok = float(min(world[:, 2].min(), zmin[0])) >= table_z + 0.001
         if obstacles is not None:
-            od, _ = obstacles.query(world, k=1, distance_upper_bound=0.006)
+            od, _ = obstacles.query(world, k=1, distance_upper_bound=0.003)
             ok = ok and not np.isfinite(od).any()
         score = (ok, n_close)
         if best is None or score > best[0]:
             g = _Grasp(R, P, ci, d, gap, n_close)
             g.ok = ok  # type: ignore[attr-defined]
+            g.preshape = i0  # type: ignore[attr-defined]
             best = (score, g)
     return None if best is None else best[1]
 
@@ -476,7 +530,7 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     other = "left" if side == "right" else "right"
     sgn = 1.0 if side == "right" else -1.0  # the active hand's side of the body (+x for right)
 
-    mverts, mfaces, samples, centre_l, radius_o = mesh_cache[spec.obj]
+    mverts, mfaces, samples, normals, centre_l, radius_o = mesh_cache[spec.obj]
     site_l, mode = O.grasp_hint(spec.obj)
 
     # ---------------------------------------------------------------- scene
@@ -486,6 +540,7 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     zmin_l = float((mverts @ R0.T)[:, 2].min())
     t0 = np.array([rng.uniform(-0.08, 0.08), rng.uniform(-0.22, -0.12), table_z - zmin_l])
     samples_w = samples @ R0.T + t0
+    normals_w = normals @ R0.T
     tree = cKDTree(samples_w)
     centre_w = R0 @ centre_l + t0
     site_w = R0 @ site_l + t0
@@ -506,7 +561,7 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
                 R = _hand_rotation(hf, d, -f)
             roll = Rotation.from_rotvec(d * math.radians(rng.uniform(-20, 20))).as_matrix()
             R = roll @ R
-            site = site_w + up * (0.01 * attempt)
+            site = site_w
         else:
             d = _unit(np.array([-sgn * rng.uniform(0.0, 0.25), rng.uniform(0.0, 0.3), -1.0]))
             ext = mverts.max(0) - mverts.min(0)
@@ -518,7 +573,7 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
                 f = -f
             R = _hand_rotation(hf, d, f)
             site = site_w
-        g = _find_grasp(hf, tree, _Ray(samples_w, d), site, R, table_z)
+        g = _find_grasp(hf, tree, normals_w, _Ray(samples_w, d), site, R, table_z, lift_for_table=mode == "side")
         if g is not None and g.ok:  # type: ignore[attr-defined]
             grasp = g
             break
@@ -586,10 +641,13 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     back[2] = max(back[2], 0.0)
     back = _unit(back + np.array([sgn * 0.4, -0.4, 0.0]))
     P_start = Pg + back * 0.40 + up * rng.uniform(0.03, 0.10)
-    closure0 = hf.coeffs[2]  # slightly relaxed open hand
+    closure0 = hf.coeffs[hf.index(0.1)]  # slightly relaxed open hand
+    obj_tree = cKDTree(mverts @ R0.T + t0)
     for _ in range(4):
-        v0 = hf.verts[2] @ R_start.T + P_start
-        gap0 = float(cKDTree(mverts @ R0.T + t0).query(v0, k=1)[0].min())
+        v0 = hf.verts[hf.index(0.1)] @ R_start.T + P_start
+        P_start[2] += max(0.0, table_z + 0.03 - float(v0[:, 2].min()))
+        v0 = hf.verts[hf.index(0.1)] @ R_start.T + P_start
+        gap0 = float(obj_tree.query(v0, k=1)[0].min())
         if gap0 >= START_DISTANCE:
             break
         P_start = P_start + back * (START_DISTANCE - gap0 + 0.01)
@@ -613,6 +671,8 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     R_h[ic] = R_h[a6]
     R_end = Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix() @ R_h[a6]
     P_end = P_start + rng.normal(0, 0.03, 3)
+    v_end = hf.verts[getattr(grasp, 'preshape', 0)] @ R_end.T + P_end
+    P_end[2] += max(0.0, table_z + 0.03 - float(v_end[:, 2].min()))
     idd = slice(a7, T)
     s_ret = _minjerk((t[idd] - a7) / D["retreat"])
     P_h[idd] = P_rel + s_ret[:, None] * (P_end - P_rel) + up * (0.05 * np.sin(math.pi * s_ret))[:, None]
@@ -623,13 +683,13 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     P_h += _smooth_noise(rng, T, 3, 0.006, 15) * env_h[:, None]
     R_h = np.einsum("nij,njk->nik", Rotation.from_rotvec(_smooth_noise(rng, T, 3, 0.05, 15) * env_h[:, None]).as_matrix(), R_h)
     # fingers: relaxed -> open pre-shape -> grasp -> open
-    c_open = hf.coeffs[1]
+    c_open = hf.coeffs[getattr(grasp, 'preshape', 0)]
     pose = np.empty((T, N_COMPS))
     s_pre = _minjerk((t - a0) / D["approach"])
     pose[:] = closure0 + s_pre[:, None] * (c_open - closure0)
     s_close = _minjerk((t - a1 - 0.3 * D["close"]) / (0.7 * D["close"]))
     pose = pose + s_close[:, None] * (c_grasp - pose)
-    c_rel = hf.coeffs[4]
+    c_rel = hf.coeffs[getattr(grasp, 'preshape', 0)]
     s_open = _minjerk((t - a6) / (0.6 * D["release"]))
     pose = pose + s_open[:, None] * (c_rel - pose)
     finger_env = np.clip(_ramp(t, a1 - 0.2 * D["approach"], a1 - 0.5 * D["approach"])
@@ -638,19 +698,18 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     hands = {side: (R_h, P_h, pose)}
 
     # ---------------------------------------------------------------- the other hand
-    ok = kits[other]
-    of = ok.frame(f"{spec.sbj}", subj[other])
+    of = kits[other].frame(f"{spec.sbj}", subj[other])
     R_idle = _hand_rotation(of, np.array([0.0, 0.0, -1.0]), np.array([sgn * 0.3, 1.0, 0.0]))
     P_idle = np.array([t0[0] - sgn * rng.uniform(0.42, 0.5), rng.uniform(-0.42, -0.36), table_z + 0.06])
     P_idle = P_idle - R_idle @ of.palm_centre
     R2 = np.broadcast_to(R_idle, (T, 3, 3)).copy()
     P2 = P_idle + _smooth_noise(rng, T, 3, 0.008, 25)
     R2 = np.einsum("nij,njk->nik", Rotation.from_rotvec(_smooth_noise(rng, T, 3, 0.05, 25)).as_matrix(), R2)
-    pose2 = np.broadcast_to(of.coeffs[3], (T, N_COMPS)).copy()
+    pose2 = np.broadcast_to(of.coeffs[of.index(0.15)], (T, N_COMPS)).copy()
     pose2[:, :6] += _smooth_noise(rng, T, 6, 0.03, 20)
     touch = None
     if spec.bimanual:
-        touch = _touch(spec, rng, t, a4, a5, of, ok, hk, hf, R_o, t_o, R_h, P_h, pose, samples, table_z)
+        touch = _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, normals)
         if touch is not None:
             (tb, te, tr, Rg2, Pg2_local, ci2) = touch
             # attached pose: world = R_o (Rg2 v + Pg2_local) + t_o (Rg2, Pg2 in the object frame)
@@ -691,7 +750,7 @@ def _slerp_seq_batch(Ra: np.ndarray, Rb: np.ndarray, w: np.ndarray) -> np.ndarra
     return out
 
 
-def _touch(spec, rng, t, a4, a5, of, okit, hk, hf, R_o, t_o, R_h, P_h, pose, samples, table_z):
+def _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, normals):
     """The other hand's grasp for a stretch of the manipulation phase, in the object frame.
 
     Returns (tb, te, transition, R (object frame), P (object frame), closure index) or None.
@@ -716,21 +775,34 @@ def _touch(spec, rng, t, a4, a5, of, okit, hk, hf, R_o, t_o, R_h, P_h, pose, sam
     act_local = (act_world - to) @ Ro
     obstacles = cKDTree(act_local)
     sgn_other = -1.0 if spec.hand == "right" else 1.0
-    for attempt in range(10):
-        az = rng.uniform(-0.6, 0.6)
-        # world approach direction from the other hand's side, then into the object frame
-        d_w = _unit(np.array([-sgn_other * math.cos(az), math.sin(az), rng.uniform(-0.3, 0.1)]))
-        d_l = Ro.T @ d_w
-        up_l = Ro.T @ np.array([0.0, 0.0, 1.0])
-        f_l = _unit(np.cross(up_l, d_l)) if abs(up_l @ d_l) < 0.95 else _unit(np.cross(Ro.T[:, 0], d_l))
+    u_act = _unit(act_local.mean(0) - ctr)
+    up_l = Ro.T @ np.array([0.0, 0.0, 1.0])
+    found = None
+    for attempt in range(16):
+        if attempt < 6:
+            # from the other hand's side of the body (world), then into the object frame
+            az = rng.uniform(-0.6, 0.6)
+            d_l = Ro.T @ _unit(np.array([-sgn_other * math.cos(az), math.sin(az), rng.uniform(-0.3, 0.1)]))
+        else:
+            # any direction that comes at the object from away from the active hand, not from below
+            d_l = _unit(rng.normal(size=3))
+            if d_l @ u_act < 0.2 or (Ro @ d_l)[2] > 0.5:
+                continue
+        ref = up_l if abs(up_l @ d_l) < 0.9 else Ro.T[:, 0]
+        f_l = _unit(np.cross(ref, d_l))
         Rl = _hand_rotation(of, d_l, f_l)
         if (Rl @ of.thumb_dir) @ up_l < 0:
             Rl = _hand_rotation(of, d_l, -f_l)
-        g = _find_grasp(of, tree, _Ray(samples, d_l), ctr + rng.normal(0, 0.01, 3), Rl, -np.inf,
-                        candidates=(8, 11, 14, 17), obstacles=obstacles)
+        g = _find_grasp(of, tree, normals, _Ray(samples, d_l), ctr + rng.normal(0, 0.01, 3), Rl, -np.inf,
+                        preshapes=(0.0, 0.25), obstacles=obstacles)
         if g is not None and g.ok and g.n_close >= 3:  # type: ignore[attr-defined]
-            return tb, te, tr, g.R, g.P, g.closure_index
-    return None
+            if found is None or g.n_close > found.n_close:
+                found = g
+            if g.n_close >= 12:
+                break
+    if found is None:
+        return None
+    return tb, te, tr, found.R, found.P, found.closure_index
 
 
 def _body_block(label: int) -> np.ndarray:
@@ -932,9 +1004,9 @@ def write_grab_root(out: str | os.PathLike, *, subjects: int = 2, sequences_per_
         m = O.object_mesh(name, full_size)
         v, f = np.asarray(m.vertices), np.asarray(m.faces)
         write_ply(mesh_dir / f"{name}.ply", v, f)
-        samples = O.surface_samples(name, N_SURFACE_SAMPLES, full_size)
+        samples, normals = O.surface_samples(name, N_SURFACE_SAMPLES, full_size, return_normals=True)
         ctr = (v.max(0) + v.min(0)) / 2
-        mesh_cache[name] = (v, f, samples, ctr, float(np.linalg.norm(v - ctr, axis=1).max()))
+        mesh_cache[name] = (v, f, samples, normals, ctr, float(np.linalg.norm(v - ctr, axis=1).max()))
     tm = O.table_mesh()
     write_ply(mesh_dir / "table.ply", tm.vertices, tm.faces)
 

@@ -788,24 +788,29 @@ def grasp_hint(name: str) -> tuple[np.ndarray, str]:
 
 
 @functools.lru_cache(maxsize=None)
-def _samples(name: str, n: int, full_size: bool) -> np.ndarray:
+def _samples(name: str, n: int, full_size: bool) -> tuple[np.ndarray, np.ndarray]:
     import zlib
 
     v, f, _ = _built(name, full_size)
     tri = v[f]
-    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = np.linalg.norm(cross, axis=1)
     rng = np.random.default_rng(zlib.crc32(name.encode()))
     cdf = np.cumsum(area)
     face = np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right").clip(0, len(f) - 1)
     r1, r2 = rng.random(n), rng.random(n)
     s = np.sqrt(r1)
     bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    return np.einsum("nk,nkj->nj", bary, tri[face])
+    pts = np.einsum("nk,nkj->nj", bary, tri[face])
+    normals = cross[face] / np.maximum(area[face], 1e-30)[:, None]
+    return pts, normals
 
 
-def surface_samples(name: str, n: int = 20000, full_size: bool = False) -> np.ndarray:
-    """``(n, 3)`` area-weighted points on the mesh surface (local frame), seeded by the name."""
-    return _samples(name, int(n), bool(full_size)).copy()
+def surface_samples(name: str, n: int = 20000, full_size: bool = False, return_normals: bool = False):
+    """``(n, 3)`` area-weighted points on the mesh surface (local frame), seeded by the name;
+    with ``return_normals`` also their (outward, unit) face normals."""
+    pts, nrm = _samples(name, int(n), bool(full_size))
+    return (pts.copy(), nrm.copy()) if return_normals else pts.copy()
 
 
 def table_mesh(extents=(1.2, 0.8, 0.04)) -> trimesh.Trimesh:

@@ -1,0 +1,205 @@
+"""`hoi perturb`: a perturbed view of a store (noise on MANO parameters, then MANO forward).
+
+The frames of each split are cut into chunk-aligned blocks, one dask task each; a
+task draws its frames' noise (which depends only on seed, split and frame index),
+runs MANO, mirrors left hands, computes the closest-point features and writes its
+own chunks of ``<split>/perturbed/<name>/`` directly (no two tasks share a chunk).
+A ledger records finished blocks; ``--resume`` skips them. The view is marked
+complete, and metadata re-consolidated, only when every block is written.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import uuid
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+
+from hoidata import __version__
+from hoidata import store as st
+from hoidata.errors import InputError, StoreError
+from hoidata.mano import ManoLayer, load_mano
+from hoidata.perturb import Sigmas, perturb_params
+from hoidata.views import features_for_frames, hands_from_params
+
+from .ledger import read_ledger, remove_ledger, write_ledger
+from .progress import progress_bar
+from .runner import dask_client, run_in_order
+
+VIEW_SPECS = ("hand/verts", "hand/joints", "features/closest_offset", "features/closest_index")
+
+
+def resolve_mano(group, mano: str | os.PathLike | None, store_path: str) -> dict[str, str]:
+    """MANO files for a store: ``mano`` if given, else the paths recorded at prepare time.
+
+    Each file's sha256 must equal the one the store was prepared with.
+    """
+    attrs = st.hoi_attrs(group)
+    want = attrs.get("mano") or {}
+    recorded = attrs.get("mano_paths") or {}
+    out = {}
+    for side, sha in want.items():
+        path = mano if mano is not None else recorded.get(side)
+        if path is None:
+            raise StoreError(f"{store_path}: root attrs 'hoi.mano_paths': no MANO path recorded for {side}; pass --mano")
+        try:
+            model = load_mano(path, side)
+        except InputError as err:
+            if mano is None:
+                raise StoreError(f"{store_path}: the MANO file recorded at prepare time is unusable ({err}); "
+                                 "pass --mano") from None
+            raise
+        if model.sha256 != sha:
+            raise InputError(model.path, "sha256", f"differs from the model the store was prepared with ({sha[:12]}...)")
+        out[side] = model.path
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _layer(path: str, side: str, use_pca: bool, comps: int, flat: bool) -> ManoLayer:
+    import torch
+
+    torch.set_num_threads(1)
+    return ManoLayer(load_mano(path, side), use_pca=use_pca, num_pca_comps=comps, flat_hand_mean=flat)
+
+
+def _open(path: str):
+    import zarr
+
+    return zarr.open_group(path, mode="r+", use_consolidated=False)
+
+
+def layer_config(split_group) -> tuple[bool, int, bool]:
+    """(use_pca, num_pca_comps, flat_hand_mean) of the store's hand parameters."""
+    a = split_group["hand/params"].attrs
+    return bool(a.get("use_pca", True)), int(a.get("num_pca_comps", 24)), bool(a.get("flat_hand_mean", True))
+
+
+def perturb_block(task: dict) -> int:
+    """Worker task: frames [start, stop) of one split -> that region of the perturbed view."""
+    from hoidata.features import object_tree
+
+    g = _open(task["store"])
+    sg = g[task["split"]]
+    a, b = task["start"], task["stop"]
+    sl = slice(a, b)
+    use_pca, comps, flat = layer_config(sg)
+    layers = {side: _layer(p, side, use_pca, comps, flat) for side, p in task["mano"].items()}
+    go, hp, tr = perturb_params(sg["hand/params/global_orient"][sl], sg["hand/params/hand_pose"][sl],
+                                sg["hand/params/transl"][sl], seed=task["seed"], split=task["split"], start=a,
+                                sigmas=Sigmas(**task["sigmas"]))
+    seq = sg["frame/sequence"][sl]
+    verts, joints = hands_from_params(layers, go, hp, tr, sg["frame/is_left"][sl], seq,
+                                      sg["sequences/v_template"][:], sg["sequences/betas"][:])
+    points = g["objects/points"]
+    trees: dict[int, Any] = {}
+
+    def tree_of(o: int):
+        if o not in trees:
+            trees[o] = object_tree(points[o])
+        return trees[o]
+
+    offset, index = features_for_frames(verts, sg["frame/object"][sl], sg["object/rotation"][sl],
+                                        sg["object/translation"][sl], tree_of)
+    vg = sg[task["view"]]
+    vg["hand/verts"][sl] = verts
+    vg["hand/joints"][sl] = joints
+    vg["hand/params/global_orient"][sl] = go
+    vg["hand/params/hand_pose"][sl] = hp
+    vg["hand/params/transl"][sl] = tr
+    vg["features/closest_offset"][sl] = offset
+    vg["features/closest_index"][sl] = index
+    return b - a
+
+
+def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: str | None = None, seed: int = 0,
+                  splits: list[str] | None = None, mano: str | os.PathLike | None = None,
+                  workers: int | None = None, scheduler: str | None = None, resume: bool = False,
+                  overwrite: bool = False, block_chunks: int = 4, show_progress: bool | None = None,
+                  log=print, _fail_after: int | None = None) -> dict:
+    """Write ``<split>/perturbed/<name>`` for each split; returns a summary.
+
+    ``block_chunks`` chunks of frames per task. ``_fail_after`` (tests) raises after that
+    many blocks to simulate a crash.
+    """
+    p = os.fspath(path)
+    name = name or mode
+    if not name.replace("-", "").replace("_", "").replace(".", "").isalnum():
+        raise StoreError(f"--name {name!r}: use letters, digits, '-', '_' or '.'")
+    view = f"perturbed/{name}"
+    group = st.open_store(p, mode="r+")
+    mano_paths = resolve_mano(group, mano, p)
+    all_splits = st.split_groups(group)
+    splits = splits or all_splits
+    for s in splits:
+        if s not in all_splits:
+            raise StoreError(f"{p}: split {s!r}: not in this store (splits: {', '.join(all_splits)})")
+    params = {"mode": mode, "sigmas": asdict(sigmas), "seed": int(seed), "splits": list(splits),
+              "mano": st.hoi_attrs(group).get("mano")}
+    ledger_name = f".hoi-ledger-{view.replace('/', '-')}.json"
+    ledger = read_ledger(p, ledger_name)
+    existing = [s for s in splits if view in group[s]]
+    if existing and not resume:
+        if not overwrite:
+            state = "complete" if all(group[s][view].attrs.get("complete") for s in existing) else "incomplete"
+            hint = "--overwrite to replace it" + (" or --resume to finish it" if state == "incomplete" else "")
+            raise StoreError(f"{p}: view {view!r} already exists ({state}) in {', '.join(existing)}; use {hint}")
+        ledger = None
+    if resume and ledger is not None and ledger.get("params") != params:
+        raise StoreError(f"{p}: view {view!r} was started with other options ({ledger.get('params')}); "
+                         "use the same options or --overwrite")
+    if ledger is None or not resume:
+        ledger = {"params": params, "done": {s: [] for s in splits}}
+        for s in splits:
+            sg = group[s]
+            F = sg["hand/verts"].shape[0]
+            chunk = sg["hand/verts"].chunks[0]
+            if view in sg:
+                del sg[view]
+            vg = sg.require_group(view)
+            vg.attrs.update(st.json_safe({"kind": "perturbed", "mode": mode, "sigmas": asdict(sigmas), "seed": seed,
+                                          "made_by": f"hoi {__version__} perturb", "complete": False,
+                                          "description": f"clean hand with i.i.d. Gaussian noise on its MANO "
+                                                         f"parameters ({mode})"}))
+            pose_dim = sg["hand/params/hand_pose"].shape[1]
+            specs = st.frame_specs(pose_dim)
+            for arr in VIEW_SPECS + ("hand/params/global_orient", "hand/params/hand_pose", "hand/params/transl"):
+                spec = specs[arr]
+                desc = spec.description.replace("source MANO", "noisy MANO") if arr.startswith("hand/params") else spec.description
+                st.create_frame_array(vg, arr, st.ArraySpec(spec.tail, spec.dtype, spec.dims, desc, spec.units), F, chunk)
+            vg["hand/params"].attrs.update(dict(sg["hand/params"].attrs))
+        write_ledger(p, ledger, ledger_name)
+        st.consolidate(p)
+
+    tasks = []
+    for s in splits:
+        sg = group[s]
+        F = sg["hand/verts"].shape[0]
+        step = sg["hand/verts"].chunks[0] * max(1, block_chunks)
+        done = set(ledger["done"].get(s, []))
+        for a in range(0, F, step):
+            if a not in done:
+                tasks.append({"store": p, "split": s, "view": view, "start": a, "stop": min(F, a + step),
+                              "seed": int(seed), "sigmas": asdict(sigmas), "mano": mano_paths})
+    total = sum(group[s]["hand/verts"].shape[0] for s in splits)
+    written = 0
+    with dask_client(workers, scheduler) as client, \
+            progress_bar(f"perturb {name}", total, unit="frames", enabled=show_progress) as advance:
+        advance(total - sum(t["stop"] - t["start"] for t in tasks))
+        for i, n in run_in_order(client, perturb_block, tasks, key_prefix=f"hoi-perturb-{uuid.uuid4().hex[:8]}"):
+            t = tasks[i]
+            ledger["done"].setdefault(t["split"], []).append(t["start"])
+            write_ledger(p, ledger, ledger_name)
+            advance(n)
+            written += n
+            if _fail_after is not None and i + 1 >= _fail_after:
+                raise RuntimeError("injected failure (test)")
+    for s in splits:
+        group[s][view].attrs["complete"] = True
+    st.consolidate(p)
+    remove_ledger(p, ledger_name)
+    return {"store": p, "view": view, "splits": {s: int(group[s]["hand/verts"].shape[0]) for s in splits},
+            "sigmas": asdict(sigmas), "seed": seed, "frames_written": written}
