@@ -58,6 +58,7 @@ def cli(ctx: click.Context, debug: bool) -> None:
     The path:
       hoi synth grab OUT              a synthetic GRAB-layout dataset (the embedded default)
       hoi prepare grab ROOT ...       GRAB root -> chunked Zarr store (schema v1)
+      hoi perturb STORE --mode M      a perturbed view (noise on MANO parameters)
       hoi inspect STORE / validate    what a store holds / check it against the contract
 
     Stores are in metres; reports in mm, cm^3 and %. Run `hoi COMMAND --help` for details.
@@ -207,6 +208,76 @@ def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window,
                    f"{d['windows']:>5} windows")
     for f in summary["skipped"]:
         click.echo(f"  skipped: {f}")
+
+
+# --------------------------------------------------------------------------- perturb / features
+
+
+@cli.command("perturb")
+@click.argument("store", type=click.Path())
+@click.option("--mode", required=True, type=click.Choice(["translation", "pose", "balanced"]),
+              help="translation: sigma_t 0.01 m; pose: 0.3 on the PCA coefficients; balanced: 0.01 m, 0.05 rad, 0.3.")
+@click.option("--sigma-trans", type=float, default=None, help="Override the translation sigma (metres).")
+@click.option("--sigma-rot", type=float, default=None, help="Override the global-orientation sigma (radians).")
+@click.option("--sigma-pose", type=float, default=None, help="Override the hand-pose sigma (per PCA coefficient).")
+@click.option("--name", default=None, help="View name: perturbed/NAME (default: the mode).")
+@click.option("--seed", default=0, show_default=True, type=int,
+              help="Noise seed; a frame's noise depends only on (seed, split, frame index).")
+@click.option("--splits", default=None, help="Comma-separated splits (default: all).")
+@click.option("--mano", default=None, type=click.Path(),
+              help="MANO model (default: the files recorded when the store was prepared; sha256 must match).")
+@_parallel_options
+@click.option("--resume", is_flag=True, help="Finish an interrupted run of the same view and options.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing view of that name.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def perturb_cmd(store, mode, sigma_trans, sigma_rot, sigma_pose, name, seed, splits, mano, workers, scheduler,
+                resume, overwrite, quiet):
+    """Add a perturbed view STORE/<split>/perturbed/NAME: i.i.d. Gaussian noise per frame on the
+    MANO parameters of the clean hand, then MANO forward (left hands mirrored like the clean
+    view) and the closest-point features the network reads.
+
+    \b
+    Example:
+      hoi perturb data/grab.zarr --mode balanced --seed 0
+      hoi perturb data/grab.zarr --mode translation --sigma-trans 0.02 --name translation-0.02
+    """
+    from hoidata.perturb import mode_sigmas
+    from pipelines.perturb import perturb_store
+
+    if resume and overwrite:
+        raise click.UsageError("--resume and --overwrite exclude each other")
+    sig = mode_sigmas(mode, sigma_trans, sigma_rot, sigma_pose)
+    summary = perturb_store(store, mode=mode, sigmas=sig, name=name, seed=seed,
+                            splits=[s.strip() for s in splits.split(",")] if splits else None, mano=mano,
+                            workers=workers, scheduler=scheduler, resume=resume, overwrite=overwrite,
+                            show_progress=False if quiet else None)
+    click.echo(f"wrote {summary['view']} (trans {sig.trans} m, rot {sig.rot} rad, pose {sig.pose}, seed {seed})")
+    for split, n in summary["splits"].items():
+        click.echo(f"  {split:<5} {n:>7} frames")
+
+
+@cli.command("features")
+@click.argument("store", type=click.Path())
+@click.option("--view", default="clean", show_default=True, help="clean, perturbed/NAME or predictions/NAME.")
+@click.option("--anchor", default="closest-vertex", show_default=True,
+              type=click.Choice(["closest-vertex", "object-center", "bbox-corners"]),
+              help="The paper's Tab. 3 anchors: nearest object point, object centre, or the 8 bounding-box corners.")
+@click.option("--splits", default=None, help="Comma-separated splits (default: all).")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def features_cmd(store, view, anchor, splits, quiet):
+    """(Re)compute the hand-centric features of VIEW with another anchor into
+    features/<anchor>_offset (closest-vertex recomputes features/closest_offset and _index).
+
+    \b
+    Example:
+      hoi features data/grab.zarr --view perturbed/balanced --anchor object-center
+    """
+    from pipelines.features import compute_features
+
+    out = compute_features(store, view=view, anchor=anchor,
+                           splits=[s.strip() for s in splits.split(",")] if splits else None,
+                           show_progress=False if quiet else None)
+    click.echo(f"wrote {out['array']} of view {view} in {', '.join(out['splits'])}")
 
 
 # --------------------------------------------------------------------------- inspect / validate

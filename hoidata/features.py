@@ -53,3 +53,39 @@ def nearest_point_distance(points_world: np.ndarray, rotation: np.ndarray, trans
                      np.asarray(translation, np.float64))
     d, _ = tree.query(local.reshape(-1, 3), k=1, workers=workers)
     return d.reshape(local.shape[:2])
+
+
+#: The paper's alternative anchors (Tab. 3) and the store array each one fills.
+ANCHORS = {
+    "closest-vertex": "features/closest_offset",
+    "object-center": "features/object_center_offset",
+    "bbox-corners": "features/bbox_corners_offset",
+}
+
+
+def anchor_points(points: np.ndarray, anchor: str) -> np.ndarray:
+    """Fixed anchors of an object in its local frame: ``(1, 3)`` centre or ``(8, 3)`` box corners.
+
+    The centre is the mean of the surface samples (area-weighted, so the surface centroid);
+    the corners are those of the samples' axis-aligned bounding box in the local frame.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if anchor == "object-center":
+        return p.mean(axis=0, keepdims=True)
+    if anchor == "bbox-corners":
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        return corners
+    raise ValueError(f"anchor must be object-center or bbox-corners, got {anchor!r}")
+
+
+def fixed_anchor_offsets(hand_verts: np.ndarray, rotation: np.ndarray, translation: np.ndarray,
+                         anchors_local: np.ndarray) -> np.ndarray:
+    """Offsets from each hand vertex to each posed anchor.
+
+    ``hand_verts (N, V, 3)``, pose ``(N,3,3)``/``(N,3)``, ``anchors_local (A, 3)`` ->
+    ``(N, V, 3*A)`` float32, metres (anchor-major: columns ``3a:3a+3`` are anchor a).
+    """
+    posed = np.einsum("ai,nij->naj", anchors_local, rotation) + np.asarray(translation)[:, None, :]
+    off = posed[:, None, :, :] - np.asarray(hand_verts, np.float64)[:, :, None, :]  # (N, V, A, 3)
+    return off.reshape(off.shape[0], off.shape[1], -1).astype(np.float32)

@@ -1,7 +1,9 @@
-"""A small JSON ledger inside a store that a resumed run trusts.
+"""A small JSON ledger beside a store that a resumed run trusts.
 
-Written atomically (temp file + rename) after each step, so a kill at any moment
-leaves either the old or the new ledger. Removed when the command completes.
+``STORE.zarr`` has its ledgers at ``STORE.zarr.hoi-ledger*.json`` (beside it, not in
+it, so Zarr never meets an unknown file). Written atomically (temp file + rename)
+after each step, so a kill at any moment leaves either the old or the new ledger.
+Removed when the command completes.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from typing import Any
 
 import fsspec
 
-LEDGER_NAME = ".hoi-ledger.json"
+LEDGER_NAME = "hoi-ledger.json"
 
 
 def _is_local(path: str) -> bool:
@@ -21,7 +23,7 @@ def _is_local(path: str) -> bool:
 
 def ledger_path(store: str | os.PathLike, name: str = LEDGER_NAME) -> str:
     s = os.fspath(store).rstrip("/")
-    return f"{s}/{name}"
+    return f"{s}.{name.lstrip('.')}"
 
 
 def read_ledger(store: str | os.PathLike, name: str = LEDGER_NAME) -> dict[str, Any] | None:
@@ -56,3 +58,11 @@ def remove_ledger(store: str | os.PathLike, name: str = LEDGER_NAME) -> None:
     fs, _, paths = fsspec.get_fs_token_paths(p)
     if fs.exists(paths[0]):
         fs.rm(paths[0])
+
+
+def remove_all_ledgers(store: str | os.PathLike) -> None:
+    """Remove every ledger of a store (when the store itself is replaced)."""
+    s = os.fspath(store).rstrip("/")
+    fs, _, paths = fsspec.get_fs_token_paths(s)
+    for p in fs.glob(paths[0] + ".hoi-ledger*.json"):
+        fs.rm(p)

@@ -139,9 +139,9 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
             raise StoreError(f"{p}: split {s!r}: not in this store (splits: {', '.join(all_splits)})")
     params = {"mode": mode, "sigmas": asdict(sigmas), "seed": int(seed), "splits": list(splits),
               "mano": st.hoi_attrs(group).get("mano")}
-    ledger_name = f".hoi-ledger-{view.replace('/', '-')}.json"
-    ledger = read_ledger(p, ledger_name)
+    ledger_name = f"hoi-ledger-{view.replace('/', '-')}.json"
     existing = [s for s in splits if view in group[s]]
+    ledger = read_ledger(p, ledger_name) if existing else None  # a ledger without its view is stale
     if existing and not resume:
         if not overwrite:
             state = "complete" if all(group[s][view].attrs.get("complete") for s in existing) else "incomplete"

@@ -34,7 +34,7 @@ from hoidata.objects import ObjectTable, build_object_table
 from hoidata import store as st
 
 from .framewriter import SplitWriter
-from .ledger import read_ledger, remove_ledger, write_ledger
+from .ledger import read_ledger, remove_all_ledgers, remove_ledger, write_ledger
 from .progress import progress_bar
 from .runner import dask_client, run_in_order
 
@@ -295,6 +295,7 @@ def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os
     else:
         if overwrite and exists:
             _remove_store(out)
+        remove_all_ledgers(out)
         ledger = None
     import zarr
 

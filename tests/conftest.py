@@ -39,3 +39,11 @@ def store(grab_root, mano_dir, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("store") / "grab.zarr"
     prepare_grab(grab_root, mano_dir, out, workers=0, show_progress=False, log=lambda *a: None)
     return out
+
+
+@pytest.fixture(scope="session")
+def smplx_layers():
+    """smplx MANO built from the generator's arrays: an independent forward for the tests."""
+    from helpers import make_smplx_layers
+
+    return make_smplx_layers()

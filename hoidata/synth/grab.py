@@ -239,6 +239,7 @@ class _HandFrame:
     radius: float            # bounding radius about palm_centre (all closures)
     fingers: np.ndarray      # ids of the vertices not on the palm
     part: np.ndarray         # (778,) MANO joint owning each vertex
+    pinch: np.ndarray        # (3,) local: between thumb and index/middle tips at closure 0.6
 
     def index(self, closure: float) -> int:
         """Index of the grid closure nearest to ``closure``."""
@@ -292,8 +293,10 @@ class _HandKit:
         pc = pc + pn * max(0.0, float(((verts[0, palm_ids] - pc) @ pn).max()))
         thumb = _unit(verts[0, tips[0]] - J0)
         radius = float(np.linalg.norm(verts - pc, axis=2).max())
+        k6 = int(np.abs(closures - 0.6).argmin())
+        pinch = 0.5 * (verts[k6, tips[0]] + verts[k6, tips[1:3]].mean(0))
         hf = _HandFrame(template, J0, closures, coeffs, verts, pc, pn, fd, thumb, radius,
-                        np.flatnonzero(self.part != 0), self.part)
+                        np.flatnonzero(self.part != 0), self.part, pinch)
         self.frames[key] = hf
         return hf
 
@@ -360,78 +363,88 @@ MAX_PENETRATION = 0.002
 
 
 def _find_grasp(hf: _HandFrame, tree: cKDTree, normals: np.ndarray, ray: _Ray, site: np.ndarray,
-                R: np.ndarray, table_z: float, preshapes=(0.0, 0.2, 0.4), lift_for_table: bool = False,
-                obstacles: cKDTree | None = None) -> _Grasp | None:
-    """A grasp for the hand with rotation R whose palm centre moves along the line through
-    ``site`` in direction ``ray.d``.
+                R: np.ndarray, table_z: float, preshapes=(0.0, 0.2, 0.4), anchors=("palm",),
+                lift_for_table: bool = False, obstacles: cKDTree | None = None) -> _Grasp | None:
+    """A grasp for the hand with rotation R moving along ``ray.d`` with an anchor point of the
+    hand (``"palm"``: palm centre, power grasp; ``"pinch"``: between thumb and fingertips) on
+    the line through ``site``.
 
-    For each pre-shape closure: stop the hand at first contact (nearest vertex
+    For each anchor and pre-shape closure: stop the hand at first contact (nearest vertex
     ``GRASP_CLEARANCE`` from the surface samples of ``tree``, outward ``normals``), then close
     the fingers until the middle/distal phalanges of two digits reach the surface, or until
     closing further would push a vertex deeper than ``MAX_PENETRATION`` into the object or
-    under the table. The best grasp is the feasible one (above the table, clear of
-    ``obstacles``) with the most vertices within 5 mm of the surface. With ``lift_for_table``
-    a placement that would go under the table is moved up and searched again.
+    under the table. The best grasp is feasible (above the table, clear of ``obstacles``),
+    then wraps two digits, then has the most vertices within 5 mm of the surface. With
+    ``lift_for_table`` a placement that would go under the table is moved up and searched again.
     """
     d = ray.d
     up = np.array([0.0, 0.0, 1.0])
     best = None
     digit = _DIGIT_OF_PART[hf.part]
     distal = np.isin(hf.part, _DISTAL_PARTS)
-    for c0 in preshapes:
-        i0 = hf.index(c0)
-        site_k = np.asarray(site, float)
-        lam = -math.inf
-        for _ in range(4):
-            P0 = site_k - R @ hf.palm_centre
-            pts = hf.verts[i0] @ R.T + P0
-            lam = ray.first_contact(pts)
-            if not np.isfinite(lam):
+    centre = tree.data.mean(0)
+    reach_r = float(np.linalg.norm(tree.data - centre, axis=1).max()) + 0.01
+    for anchor in anchors:
+        a_local = hf.palm_centre if anchor == "palm" else hf.pinch
+        for c0 in preshapes:
+            i0 = hf.index(c0)
+            site_k = np.asarray(site, float)
+            lam = -math.inf
+            for _ in range(4):
+                P0 = site_k - R @ a_local
+                pts = hf.verts[i0] @ R.T + P0
+                lam = ray.first_contact(pts)
+                if not np.isfinite(lam):
+                    break
+                P = P0 - lam * d
+                zmin0 = float((pts - lam * d)[:, 2].min())
+                if lift_for_table and zmin0 < table_z + 0.001 and site_k[2] < table_z + 0.3:
+                    site_k = site_k + up * (table_z + 0.003 - zmin0)
+                    continue
                 break
-            P = P0 - lam * d
-            zmin0 = float((pts - lam * d)[:, 2].min())
-            if lift_for_table and zmin0 < table_z + 0.001 and site_k[2] < table_z + 0.3:
-                site_k = site_k + up * (table_z + 0.003 - zmin0)
+            if not np.isfinite(lam):
                 continue
-            break
-        if not np.isfinite(lam):
-            continue
-        # close the fingers from the pre-shape
-        later = hf.verts[i0:] @ R.T + P  # (K, 778, 3)
-        K = len(later)
-        flat = later.reshape(-1, 3)
-        dist, idx = tree.query(flat, k=1, distance_upper_bound=0.01)
-        near = np.isfinite(dist)
-        sd = np.full(len(flat), np.inf)
-        j = idx[near]
-        sd[near] = np.einsum("ij,ij->i", flat[near] - tree.data[j], normals[j])
-        dist = dist.reshape(K, -1)
-        sd = sd.reshape(K, -1)
-        pen = np.where(np.isfinite(sd), -sd, -np.inf).max(axis=1)
-        zmin = later[:, :, 2].min(axis=1)
-        touching = (dist <= GRASP_CLEARANCE) & distal[None, :]
-        n_digits = np.array([len(np.unique(digit[row])) for row in touching])
-        bad = (pen > MAX_PENETRATION) | (zmin < table_z + 0.001)
-        bad[0] = False
-        stop = np.flatnonzero(bad)
-        last_ok = (int(stop[0]) - 1) if len(stop) else K - 1
-        done = np.flatnonzero(n_digits[1:last_ok + 1] >= 2)
-        k = int(done[0]) + 1 if len(done) else last_ok
-        ci = i0 + k
-        world = later[k]
-        dist, _ = tree.query(world, k=1, distance_upper_bound=CONTACT_RADIUS)
-        n_close = int(np.isfinite(dist).sum())
-        gap = float(dist.min()) if np.isfinite(dist).any() else CONTACT_RADIUS
-        ok = float(min(world[:, 2].min(), zmin[0])) >= table_z + 0.001
-        if obstacles is not None:
-            od, _ = obstacles.query(world, k=1, distance_upper_bound=0.003)
-            ok = ok and not np.isfinite(od).any()
-        score = (ok, n_close)
-        if best is None or score > best[0]:
-            g = _Grasp(R, P, ci, d, gap, n_close)
-            g.ok = ok  # type: ignore[attr-defined]
-            g.preshape = i0  # type: ignore[attr-defined]
-            best = (score, g)
+            # close the fingers from the pre-shape
+            later = hf.verts[i0:] @ R.T + P  # (K, 778, 3)
+            K = len(later)
+            flat = later.reshape(-1, 3)
+            dist = np.full(len(flat), np.inf)
+            sd = np.full(len(flat), np.inf)
+            cand = np.flatnonzero(np.linalg.norm(flat - centre, axis=1) < reach_r)
+            if len(cand):
+                dc, idx = tree.query(flat[cand], k=1, distance_upper_bound=0.01, workers=-1)
+                near = np.isfinite(dc)
+                dist[cand] = dc
+                j = idx[near]
+                sd[cand[near]] = np.einsum("ij,ij->i", flat[cand[near]] - tree.data[j], normals[j])
+            dist = dist.reshape(K, -1)
+            sd = sd.reshape(K, -1)
+            pen = np.where(np.isfinite(sd), -sd, -np.inf).max(axis=1)
+            zmin = later[:, :, 2].min(axis=1)
+            touching = (dist <= GRASP_CLEARANCE) & distal[None, :]
+            n_digits = np.array([len(np.unique(digit[row])) for row in touching])
+            bad = (pen > MAX_PENETRATION) | (zmin < table_z + 0.001)
+            bad[0] = False
+            stop = np.flatnonzero(bad)
+            last_ok = (int(stop[0]) - 1) if len(stop) else K - 1
+            done = np.flatnonzero(n_digits[1:last_ok + 1] >= 2)
+            k = int(done[0]) + 1 if len(done) else last_ok
+            ci = i0 + k
+            world = later[k]
+            dk = dist[k]
+            n_close = int((dk <= CONTACT_RADIUS).sum())
+            gap = float(dk.min()) if np.isfinite(dk).any() else CONTACT_RADIUS
+            ok = float(min(zmin[k], zmin[0])) >= table_z + 0.001
+            if obstacles is not None:
+                od, _ = obstacles.query(world, k=1, distance_upper_bound=0.003)
+                ok = ok and not np.isfinite(od).any()
+            score = (ok, bool(n_digits[k] >= 2), n_close)
+            if best is None or score > best[0]:
+                g = _Grasp(R, P, ci, d, gap, n_close)
+                g.ok = ok  # type: ignore[attr-defined]
+                g.preshape = i0  # type: ignore[attr-defined]
+                g.score = score  # type: ignore[attr-defined]
+                best = (score, g)
     return None if best is None else best[1]
 
 
@@ -548,39 +561,41 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
 
     hk = kits[side]
     hf = hk.frame(f"{spec.sbj}", subj[side])
-    # approach direction and finger direction
+    # approach direction and finger direction; objects marked "top" also try a side grasp
     grasp = None
-    for attempt in range(8):
-        if mode == "side":
-            alpha = math.radians(rng.uniform(25, 80))
-            d = np.array([-sgn * math.sin(alpha), math.cos(alpha), rng.uniform(-0.15, 0.05)])
-            d = _unit(d)
-            f = _unit(np.cross(up, d))
-            R = _hand_rotation(hf, d, f)
-            if (R @ hf.thumb_dir)[2] < 0:
-                R = _hand_rotation(hf, d, -f)
-            roll = Rotation.from_rotvec(d * math.radians(rng.uniform(-20, 20))).as_matrix()
-            R = roll @ R
-            site = site_w
-        else:
-            d = _unit(np.array([-sgn * rng.uniform(0.0, 0.25), rng.uniform(0.0, 0.3), -1.0]))
-            ext = mverts.max(0) - mverts.min(0)
-            long_axis = R0 @ (np.array([1.0, 0, 0]) if ext[0] >= ext[1] else np.array([0, 1.0, 0]))
-            if abs(ext[0] - ext[1]) < 0.2 * max(ext[0], ext[1]):
-                long_axis = _unit(np.array([math.cos(rng.uniform(0, math.pi)), math.sin(rng.uniform(0, math.pi)), 0]))
-            f = _unit(np.cross(up, long_axis))
-            if f[1] < 0:
-                f = -f
-            R = _hand_rotation(hf, d, f)
-            site = site_w
-        g = _find_grasp(hf, tree, normals_w, _Ray(samples_w, d), site, R, table_z, lift_for_table=mode == "side")
-        if g is not None and g.ok:  # type: ignore[attr-defined]
-            grasp = g
+    modes = (mode,) if mode == "side" else ("top", "side")
+    for attempt in range(6):
+        for mode_k in modes:
+            if mode_k == "side":
+                alpha = math.radians(rng.uniform(25, 80))
+                d = _unit(np.array([-sgn * math.sin(alpha), math.cos(alpha), rng.uniform(-0.15, 0.05)]))
+                f = _unit(np.cross(up, d))
+                R = _hand_rotation(hf, d, f)
+                if (R @ hf.thumb_dir)[2] < 0:
+                    R = _hand_rotation(hf, d, -f)
+                R = Rotation.from_rotvec(d * math.radians(rng.uniform(-20, 20))).as_matrix() @ R
+            else:
+                d = _unit(np.array([-sgn * rng.uniform(0.0, 0.25), rng.uniform(0.0, 0.3), -1.0]))
+                ext = mverts.max(0) - mverts.min(0)
+                long_axis = R0 @ (np.array([1.0, 0, 0]) if ext[0] >= ext[1] else np.array([0, 1.0, 0]))
+                if abs(ext[0] - ext[1]) < 0.2 * max(ext[0], ext[1]):
+                    a = rng.uniform(0, math.pi)
+                    long_axis = np.array([math.cos(a), math.sin(a), 0.0])
+                f = _unit(np.cross(up, long_axis))
+                if f[1] < 0:
+                    f = -f
+                R = _hand_rotation(hf, d, f)
+            g = _find_grasp(hf, tree, normals_w, _Ray(samples_w, d), site_w, R, table_z,
+                            anchors=("palm",) if mode_k == "side" else ("palm", "pinch"),
+                            lift_for_table=mode_k == "side")
+            if g is not None and (grasp is None or g.score > grasp.score):  # type: ignore[attr-defined]
+                grasp = g
+                grasp.mode = mode_k  # type: ignore[attr-defined]
+        if grasp is not None and grasp.ok:  # type: ignore[attr-defined]
             break
-        if g is not None and grasp is None:
-            grasp = g
     if grasp is None:  # pragma: no cover - every object has a reachable surface
         raise RuntimeError(f"no grasp found for {spec.obj}")
+    mode = grasp.mode  # type: ignore[attr-defined]
     Rg, Pg, ci = grasp.R, grasp.P, grasp.closure_index
     c_grasp = hf.coeffs[ci]
     d = grasp.d
@@ -794,7 +809,7 @@ def _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, 
         if (Rl @ of.thumb_dir) @ up_l < 0:
             Rl = _hand_rotation(of, d_l, -f_l)
         g = _find_grasp(of, tree, normals, _Ray(samples, d_l), ctr + rng.normal(0, 0.01, 3), Rl, -np.inf,
-                        preshapes=(0.0, 0.25), obstacles=obstacles)
+                        preshapes=(0.0, 0.25), anchors=("palm", "pinch"), obstacles=obstacles)
         if g is not None and g.ok and g.n_close >= 3:  # type: ignore[attr-defined]
             if found is None or g.n_close > found.n_close:
                 found = g
