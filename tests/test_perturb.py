@@ -147,7 +147,7 @@ def test_alternative_anchors(pstore):
     sg = g["test"]
     vg = sg["perturbed/balanced"]
     f = sg["hand/verts"].shape[0] // 3
-    o = sg["frame/object"][f]
+    o = int(sg["frame/object"][f])
     pts = g["objects/points"][o].astype(np.float64)
     R, t = sg["object/rotation"][f].astype(np.float64), sg["object/translation"][f].astype(np.float64)
     h = vg["hand/verts"][f].astype(np.float64)

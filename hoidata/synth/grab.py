@@ -362,8 +362,45 @@ _DIGIT_OF_PART = np.array([-1, 0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3, 4, 4, 4])
 MAX_PENETRATION = 0.002
 
 
+def _sweep(hf, ks, R, P, tree, normals, centre, reach_r, distal, digit, table_z):
+    """Per closure index in ``ks`` at placement (R, P): distances of all vertices to the
+    samples (inf beyond 1 cm), the deepest penetration, the lowest z, the digits touching."""
+    later = hf.verts[ks] @ R.T + P  # (K, 778, 3)
+    K = len(later)
+    flat = later.reshape(-1, 3)
+    dist = np.full(len(flat), np.inf)
+    sd = np.full(len(flat), np.inf)
+    cand = np.flatnonzero(np.einsum("ij,ij->i", flat - centre, flat - centre) < reach_r * reach_r)
+    if len(cand):
+        dc, idx = tree.query(flat[cand], k=1, distance_upper_bound=0.01, workers=-1)
+        near = np.isfinite(dc)
+        dist[cand] = dc
+        j = idx[near]
+        sd[cand[near]] = np.einsum("ij,ij->i", flat[cand[near]] - tree.data[j], normals[j])
+    dist = dist.reshape(K, -1)
+    sd = sd.reshape(K, -1)
+    pen = np.where(np.isfinite(sd), -sd, -np.inf).max(axis=1)
+    zmin = later[:, :, 2].min(axis=1)
+    touching = (dist <= GRASP_CLEARANCE) & distal[None, :]
+    n_digits = np.array([len(np.unique(digit[row])) for row in touching])
+    bad = (pen > MAX_PENETRATION) | (zmin < table_z + 0.001)
+    return dist, n_digits, bad, zmin
+
+
+def _pick(stat):
+    """First step where two digits touch, else the last step before a penetration/table stop."""
+    dist, n_digits, bad, zmin = stat
+    bad = bad.copy()
+    bad[0] = False
+    stop = np.flatnonzero(bad)
+    last_ok = (int(stop[0]) - 1) if len(stop) else len(bad) - 1
+    done = np.flatnonzero(n_digits[1:last_ok + 1] >= 2)
+    k = int(done[0]) + 1 if len(done) else last_ok
+    return k, int(n_digits[k]), float(zmin[k]), float(zmin[0]), dist[k]
+
+
 def _find_grasp(hf: _HandFrame, tree: cKDTree, normals: np.ndarray, ray: _Ray, site: np.ndarray,
-                R: np.ndarray, table_z: float, preshapes=(0.0, 0.2, 0.4), anchors=("palm",),
+                R: np.ndarray, table_z: float, preshapes=(0.0, 0.3), anchors=("palm",),
                 lift_for_table: bool = False, obstacles: cKDTree | None = None) -> _Grasp | None:
     """A grasp for the hand with rotation R moving along ``ray.d`` with an anchor point of the
     hand (``"palm"``: palm centre, power grasp; ``"pinch"``: between thumb and fingertips) on
@@ -404,41 +441,26 @@ def _find_grasp(hf: _HandFrame, tree: cKDTree, normals: np.ndarray, ray: _Ray, s
                 break
             if not np.isfinite(lam):
                 continue
-            # close the fingers from the pre-shape
-            later = hf.verts[i0:] @ R.T + P  # (K, 778, 3)
-            K = len(later)
-            flat = later.reshape(-1, 3)
-            dist = np.full(len(flat), np.inf)
-            sd = np.full(len(flat), np.inf)
-            cand = np.flatnonzero(np.linalg.norm(flat - centre, axis=1) < reach_r)
-            if len(cand):
-                dc, idx = tree.query(flat[cand], k=1, distance_upper_bound=0.01, workers=-1)
-                near = np.isfinite(dc)
-                dist[cand] = dc
-                j = idx[near]
-                sd[cand[near]] = np.einsum("ij,ij->i", flat[cand[near]] - tree.data[j], normals[j])
-            dist = dist.reshape(K, -1)
-            sd = sd.reshape(K, -1)
-            pen = np.where(np.isfinite(sd), -sd, -np.inf).max(axis=1)
-            zmin = later[:, :, 2].min(axis=1)
-            touching = (dist <= GRASP_CLEARANCE) & distal[None, :]
-            n_digits = np.array([len(np.unique(digit[row])) for row in touching])
-            bad = (pen > MAX_PENETRATION) | (zmin < table_z + 0.001)
-            bad[0] = False
-            stop = np.flatnonzero(bad)
-            last_ok = (int(stop[0]) - 1) if len(stop) else K - 1
-            done = np.flatnonzero(n_digits[1:last_ok + 1] >= 2)
-            k = int(done[0]) + 1 if len(done) else last_ok
-            ci = i0 + k
-            world = later[k]
-            dk = dist[k]
+            # close the fingers from the pre-shape: coarse steps, then the last bracket finely
+            k_all = np.arange(i0, len(hf.closures))
+            coarse = k_all[::2]
+            stat = _sweep(hf, coarse, R, P, tree, normals, centre, reach_r, distal, digit, table_z)
+            k, n_dig, zk, z0, dk = _pick(stat)
+            if 0 < k < len(coarse) and coarse[k] - coarse[k - 1] > 1:
+                fine = np.arange(coarse[k - 1], min(coarse[k] + 1, len(hf.closures)))
+                st2 = _sweep(hf, fine, R, P, tree, normals, centre, reach_r, distal, digit, table_z)
+                k2, n_dig, zk, _, dk = _pick(st2)
+                ci = int(fine[k2])
+            else:
+                ci = int(coarse[k])
+            world = hf.verts[ci] @ R.T + P
             n_close = int((dk <= CONTACT_RADIUS).sum())
             gap = float(dk.min()) if np.isfinite(dk).any() else CONTACT_RADIUS
-            ok = float(min(zmin[k], zmin[0])) >= table_z + 0.001
+            ok = float(min(zk, z0)) >= table_z + 0.001
             if obstacles is not None:
                 od, _ = obstacles.query(world, k=1, distance_upper_bound=0.003)
                 ok = ok and not np.isfinite(od).any()
-            score = (ok, bool(n_digits[k] >= 2), n_close)
+            score = (ok, bool(n_dig >= 2), n_close)
             if best is None or score > best[0]:
                 g = _Grasp(R, P, ci, d, gap, n_close)
                 g.ok = ok  # type: ignore[attr-defined]
@@ -591,6 +613,8 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
             if g is not None and (grasp is None or g.score > grasp.score):  # type: ignore[attr-defined]
                 grasp = g
                 grasp.mode = mode_k  # type: ignore[attr-defined]
+            if grasp is not None and grasp.score[:2] == (True, True):  # type: ignore[attr-defined]
+                break
         if grasp is not None and grasp.ok:  # type: ignore[attr-defined]
             break
     if grasp is None:  # pragma: no cover - every object has a reachable surface
@@ -724,7 +748,7 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     pose2[:, :6] += _smooth_noise(rng, T, 6, 0.03, 20)
     touch = None
     if spec.bimanual:
-        touch = _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, normals)
+        touch = _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, normals, table_z)
         if touch is not None:
             (tb, te, tr, Rg2, Pg2_local, ci2) = touch
             # attached pose: world = R_o (Rg2 v + Pg2_local) + t_o (Rg2, Pg2 in the object frame)
@@ -765,7 +789,7 @@ def _slerp_seq_batch(Ra: np.ndarray, Rb: np.ndarray, w: np.ndarray) -> np.ndarra
     return out
 
 
-def _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, normals):
+def _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, normals, table_z):
     """The other hand's grasp for a stretch of the manipulation phase, in the object frame.
 
     Returns (tb, te, transition, R (object frame), P (object frame), closure index) or None.
@@ -801,7 +825,7 @@ def _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, 
         else:
             # any direction that comes at the object from away from the active hand, not from below
             d_l = _unit(rng.normal(size=3))
-            if d_l @ u_act < 0.2 or (Ro @ d_l)[2] > 0.5:
+            if d_l @ u_act < 0.2 or (Ro @ d_l)[2] > 0.1:
                 continue
         ref = up_l if abs(up_l @ d_l) < 0.9 else Ro.T[:, 0]
         f_l = _unit(np.cross(ref, d_l))
@@ -811,6 +835,12 @@ def _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, 
         g = _find_grasp(of, tree, normals, _Ray(samples, d_l), ctr + rng.normal(0, 0.01, 3), Rl, -np.inf,
                         preshapes=(0.0, 0.25), anchors=("palm", "pinch"), obstacles=obstacles)
         if g is not None and g.ok and g.n_close >= 3:  # type: ignore[attr-defined]
+            # attached to the object over the stretch, the hand must stay above the table
+            fr = np.linspace(tb - tr, te + tr, 9).round().astype(int)
+            local = of.verts[g.closure_index] @ g.R.T + g.P
+            zmin = float(np.einsum("vj,nij->nvi", local, R_o[fr])[:, :, 2].min(axis=1).__add__(t_o[fr, 2]).min())
+            if zmin < table_z + 0.01:
+                continue
             if found is None or g.n_close > found.n_close:
                 found = g
             if g.n_close >= 12:
