@@ -59,6 +59,8 @@ def cli(ctx: click.Context, debug: bool) -> None:
       hoi synth grab OUT              a synthetic GRAB-layout dataset (the embedded default)
       hoi prepare grab ROOT ...       GRAB root -> chunked Zarr store (schema v1)
       hoi perturb STORE --mode M      a perturbed view (noise on MANO parameters)
+      hoi baseline STORE ...          temporal smoothing baselines -> predictions/NAME
+      hoi eval STORE --pred VIEW      MPJPE, MPVPE, IV, C-IoU, PD, acceleration vs the clean view
       hoi inspect STORE / validate    what a store holds / check it against the contract
 
     Stores are in metres; reports in mm, cm^3 and %. Run `hoi COMMAND --help` for details.
@@ -278,6 +280,74 @@ def features_cmd(store, view, anchor, splits, quiet):
                            splits=[s.strip() for s in splits.split(",")] if splits else None,
                            show_progress=False if quiet else None)
     click.echo(f"wrote {out['array']} of view {view} in {', '.join(out['splits'])}")
+
+
+# --------------------------------------------------------------------------- baselines / eval
+
+
+@cli.command("baseline")
+@click.argument("store", type=click.Path())
+@click.option("--view", required=True, help="Input view, e.g. perturbed/balanced.")
+@click.option("--method", required=True, type=click.Choice(["identity", "gaussian", "savgol"]),
+              help="identity (the input as is), a Gaussian filter or a Savitzky-Golay filter along time.")
+@click.option("--name", default=None, help="Output view predictions/NAME (default: the method).")
+@click.option("--sigma", default=2.0, show_default=True, type=click.FloatRange(0, None, min_open=True),
+              help="Gaussian sigma, frames.")
+@click.option("--window", default=9, show_default=True, type=click.IntRange(3, 999),
+              help="Savitzky-Golay window, frames (odd).")
+@click.option("--polyorder", default=2, show_default=True, type=click.IntRange(0, 10),
+              help="Savitzky-Golay polynomial order.")
+@click.option("--splits", default=None, help="Comma-separated splits (default: all).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing prediction view of that name.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def baseline_cmd(store, view, method, name, sigma, window, polyorder, splits, overwrite, quiet):
+    """Smooth VIEW along time inside each clip (never across clips) into predictions/NAME:
+    the non-learned floor a refiner must beat.
+
+    \b
+    Example:
+      hoi baseline data/grab.zarr --view perturbed/balanced --method gaussian --sigma 2 --name gauss2
+    """
+    from pipelines.baseline import run_baseline
+
+    out = run_baseline(store, view=view, method=method, name=name,
+                       splits=[s.strip() for s in splits.split(",")] if splits else None, sigma=sigma,
+                       window=window, polyorder=polyorder, overwrite=overwrite, show_progress=False if quiet else None)
+    click.echo(f"wrote {out['view']} ({method}) in {', '.join(out['splits'])}")
+
+
+@cli.command("eval")
+@click.argument("store", type=click.Path())
+@click.option("--split", default="test", show_default=True, help="Split to evaluate.")
+@click.option("--pred", "preds", multiple=True,
+              help="A view to compare with the clean view (repeatable; default: every view of the split).")
+@click.option("--frames-sample", default=None, type=click.IntRange(1, None),
+              help="Compute IV, C-IoU and PD on a seeded sample of this many frames (the report says so).")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the frame sample.")
+@click.option("--mano", default=None, type=click.Path(), help="MANO model (for the hand faces; default: as recorded).")
+@_parallel_options
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object per view instead of the table.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def eval_cmd(store, split, preds, frames_sample, seed, mano, workers, scheduler, as_json, quiet):
+    """Compare views of SPLIT with its clean view: MPJPE and MPVPE (mm, unaligned, world frame),
+    IV (cm^3, object voxelised solid at 2 mm inside the wrist-sealed hand), C-IoU (%, contact =
+    signed distance within +-2 mm), PD (mm, deepest hand vertex inside the object) and the
+    acceleration error (mm/frame^2, inside clips).
+
+    \b
+    Example:
+      hoi eval data/grab.zarr --pred perturbed/balanced --pred predictions/gaussian
+    """
+    from pipelines.evaluate import evaluate_store, format_table
+
+    res = evaluate_store(store, split=split, views=list(preds) or None, frames_sample=frames_sample, seed=seed,
+                         mano=mano, workers=0 if workers is None and scheduler is None else workers,
+                         scheduler=scheduler, show_progress=False if quiet else None)
+    if as_json:
+        click.echo(json.dumps({"split": res["split"], "frames_geometric": res["frames_geometric"],
+                               "sampled": res["sampled"], "views": res["views"]}, indent=2))
+    else:
+        click.echo(format_table(res))
 
 
 # --------------------------------------------------------------------------- inspect / validate

@@ -27,7 +27,7 @@ import trimesh  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from hoidata import metrics as M  # noqa: E402
-from hoidata.geometry import pose_points  # noqa: E402
+from hoidata.geometry import pose_points, to_local  # noqa: E402
 
 
 def _ellipsoid_hand(n_lon: int = 37, n_lat: int = 21, axes=(0.09, 0.045, 0.025)):
@@ -103,14 +103,17 @@ def main() -> None:
           f"{len(of)} faces; {n} frames; pitch {pitch * 1e3:g} mm; trimesh {trimesh.__version__}, "
           f"ray engine {engine}")
 
-    # poses: object R, t per frame; hand = rotated template placed 2-7 cm from the object centre
+    # poses: object R, t per frame; hand = rotated template whose side facing the object is
+    # placed -8..+4 mm from the object's (undeformed) radius, so most frames touch or intersect
     R = Rotation.random(n, random_state=1).as_matrix()
     t = rng.normal(scale=0.2, size=(n, 3))
     hr = Rotation.random(n, random_state=2).as_matrix()
     dirs = rng.normal(size=(n, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    off = dirs * rng.uniform(0.02, 0.07, size=(n, 1))
-    hand_local = np.einsum("vi,nji->nvj", hv0, hr) + off[:, None, :]  # in the object's frame
+    rot = np.einsum("vi,nji->nvj", hv0, hr)
+    facing = np.max(-np.einsum("nvi,ni->nv", rot, dirs), axis=1)  # hand's extent towards the object
+    dist = 0.04 * 1.05 + facing + rng.uniform(-0.008, 0.004, size=n)
+    hand_local = rot + (dirs * dist[:, None])[:, None, :]  # in the object's frame
     gt_world = pose_points(hand_local, R, t)
     pred_world = gt_world + rng.normal(scale=0.004, size=(n, 1, 3)) + rng.normal(scale=0.001, size=gt_world.shape)
     obj_world = lambda i: trimesh.Trimesh(ov @ R[i] + t[i], of, process=False)  # noqa: E731
@@ -121,8 +124,8 @@ def main() -> None:
     def report(name, secs, frames, base=None):
         fps = frames / secs
         rows.append((name, fps))
-        ratio = f"  ({fps / base:8.1f}x baseline)" if base else ""
-        print(f"  {name:<58s} {fps:12.1f} frames/s{ratio}")
+        ratio = f"  {fps / base:9.1f}x baseline" if base else ""
+        print(f"  {name:<60s} {fps:11.2f} frames/s {secs / frames * 1e3:10.2f} ms/frame{ratio}")
         return fps
 
     # MPJPE / MPVPE
@@ -141,20 +144,29 @@ def main() -> None:
     s, iv = timeit(lambda: M.intersection_volumes(gt_world, hf, (M.object_voxel_centres(ov, of, pitch), R, t), pitch=pitch))
     print(f"  frames intersecting: {(iv > 0).sum()}/{n}, mean IV {iv.mean():.2f} cm^3")
     nb = args.baseline_frames
+
+    def in_box(i, pts):
+        lo, hi = gt_world[i].min(axis=0), gt_world[i].max(axis=0)
+        return pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
+
     s_tm, iv_tm = timeit(lambda: np.array([
-        hand_mesh(gt_world[i]).contains(trimesh.voxel.creation.voxelize(obj_world(i), pitch).fill().points).sum()
+        hand_mesh(gt_world[i]).contains(in_box(i, trimesh.voxel.creation.voxelize(obj_world(i), pitch).fill().points)).sum()
         * pitch ** 3 * 1e6 for i in range(nb)]))
-    base = report("baseline: trimesh voxelize+fill+contains per frame", s_tm, nb)
+    base = report("baseline A: trimesh voxelize+fill, contains (bbox-culled)", s_tm, nb)
+    cen_w = [cen @ R[i] + t[i] for i in range(nb)]
+    s_c, iv_c = timeit(lambda: np.array([hand_mesh(gt_world[i]).contains(in_box(i, cen_w[i])).sum() * pitch ** 3 * 1e6
+                                         for i in range(nb)]))
+    base_b = report("baseline B: trimesh contains on our cached centres", s_c, nb, base)
     report("intersection_volumes (grid), incl. voxelisation", s, n, base)
     s, _ = timeit(lambda: M.intersection_volumes(gt_world, hf, (cen, R, t), pitch=pitch), 3)
-    report("intersection_volumes (grid), voxels cached", s, n, base)
-    cen_w = [cen @ R[i] + t[i] for i in range(nb)]
-    s_c, iv_c = timeit(lambda: np.array([hand_mesh(gt_world[i]).contains(cen_w[i]).sum() * pitch ** 3 * 1e6
-                                         for i in range(nb)]))
-    report("baseline: trimesh contains on cached centres per frame", s_c, nb, base)
-    m = min(n, 20)
+    fps = report("intersection_volumes (grid), voxels cached", s, n, base)
+    print(f"  {'':<60s} {'':>11s}          {'':>10s}          {fps / base_b:9.1f}x baseline B")
+    m = min(n, nb)
     s, iv_w = timeit(lambda: M.intersection_volumes(gt_world[:m], hf, (cen, R[:m], t[:m]), pitch=pitch, method="winding"))
     report("intersection_volumes (winding number), voxels cached", s, m, base)
+    s1, _ = timeit(lambda: [M.intersection_volume(to_local(gt_world[i:i + 1], R[i:i + 1], t[i:i + 1])[0], hf, ov, of, pitch)
+                            for i in range(n)])
+    report("intersection_volume one frame per call, voxels cached", s1, n, base)
     print(f"  check: grid vs winding |diff| max {np.abs(iv[:m] - iv_w).max():.2e} cm^3; "
           f"grid vs trimesh contains on the same centres {np.abs(iv[:nb] - iv_c).max():.2e} cm^3; "
           f"vs trimesh's own voxel grid {np.abs(iv[:nb] - iv_tm).max():.3f} cm^3 (different lattice)")
@@ -185,7 +197,6 @@ def main() -> None:
 
     # signed distance alone
     pts = gt_world.reshape(-1, 3)
-    from hoidata.geometry import to_local
     loc = to_local(gt_world, R, t).reshape(-1, 3)
     s, _ = timeit(lambda: M.signed_distance_to_mesh(loc, ov, of))
     print(f"  signed_distance_to_mesh, all {len(pts)} hand vertices (no contact pruning): "

@@ -831,8 +831,11 @@ def contact_masks(hand_verts: np.ndarray, obj_verts: np.ndarray, obj_faces: np.n
     idx = _mesh_index(obj_verts, obj_faces)
     pts = hv.reshape(-1, 3)
     # distance to the surface >= nearest centroid distance - r_max: most vertices leave here
-    d1, _ = idx.tree.query(pts, k=1)
-    near = np.flatnonzero(d1 - idx.r_max <= threshold)
+    # (bounding box first: KD-tree queries of far points are slow unless bounded)
+    near = np.flatnonzero(np.all((pts >= idx.lo - threshold) & (pts <= idx.hi + threshold), axis=1))
+    if near.size:
+        d1, _ = idx.tree.query(pts[near], k=1, distance_upper_bound=threshold + idx.r_max * (1 + 1e-9))
+        near = near[d1 - idx.r_max <= threshold]
     mask = np.zeros(len(pts), dtype=bool)
     if near.size:
         sd = _signed_distance_local(idx, pts[near])

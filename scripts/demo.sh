@@ -13,5 +13,9 @@ $HOI prepare grab "$OUT/grab-synth" --mano "$OUT/grab-synth/mano" --out "$OUT/gr
 echo "== 4. inspect and validate"
 $HOI inspect "$OUT/grab.zarr"
 $HOI validate "$OUT/grab.zarr"
+echo "== 5. perturb (balanced: 0.01 m, 0.05 rad, 0.3 PCA), a smoothing baseline, and evaluate"
+$HOI perturb "$OUT/grab.zarr" --mode balanced --seed 0 --workers 2 --overwrite
+$HOI baseline "$OUT/grab.zarr" --view perturbed/balanced --method gaussian --sigma 2 --name gaussian --overwrite
+$HOI eval "$OUT/grab.zarr" --split test --pred perturbed/balanced --pred predictions/gaussian
 echo
 echo "demo output: $OUT/ (grab-synth/ = source files, grab.zarr = the store)"

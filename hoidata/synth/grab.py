@@ -775,6 +775,7 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
         "name": f"{spec.sbj}/{spec.name}", "hand": side, "bimanual": touch is not None,
         "frames": T, "grasp": [int(a2), int(a6)], "start_gap": float(gap0),
         "touch": [int(touch[0]), int(touch[1])] if touch is not None else None,
+        "touch_window": [int(touch[0] - touch[2]), int(touch[1] + touch[2])] if touch is not None else None,
         "closure": float(hf.closures[ci]), "gap": float(grasp.gap), "mode": mode,
         "table_z": table_z,
     }

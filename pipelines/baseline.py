@@ -1,0 +1,75 @@
+"""`hoi baseline`: temporal smoothing of a view inside each clip, written as ``predictions/<name>``."""
+
+from __future__ import annotations
+
+import os
+
+from hoidata import __version__
+from hoidata import store as st
+from hoidata.errors import StoreError
+from hoidata.smoothing import METHODS, smooth_clip
+
+from .framewriter import SplitWriter
+from .progress import progress_bar
+
+PREDICTION_SPECS = {k: st.FRAME_SPECS[k] for k in ("hand/verts", "hand/joints")}
+
+
+def begin_view(split_group, view: str, attrs: dict, overwrite: bool, store_path: str,
+               specs: dict | None = None) -> SplitWriter:
+    """Create ``view`` in a split (refusing to replace one without ``overwrite``) and return a
+    :class:`SplitWriter` for its per-frame arrays; the view is marked incomplete until
+    :func:`end_view`."""
+    if view in split_group:
+        if not overwrite:
+            raise StoreError(f"{store_path}: view {view!r} already exists in {split_group.basename}; "
+                             "use --overwrite to replace it")
+        del split_group[view]
+    vg = split_group.require_group(view)
+    vg.attrs.update(st.json_safe({**attrs, "complete": False}))
+    chunk = split_group["hand/verts"].chunks[0]
+    return SplitWriter(vg, specs or PREDICTION_SPECS, chunk)
+
+
+def end_view(split_group, view: str, writer: SplitWriter) -> None:
+    writer.flush(final=True)
+    n, want = writer.total, split_group["hand/verts"].shape[0]
+    if n != want:
+        raise RuntimeError(f"view {view!r} got {n} frames, the split has {want}")
+    split_group[view].attrs["complete"] = True
+
+
+def run_baseline(path: str | os.PathLike, *, view: str, method: str, name: str | None = None,
+                 splits: list[str] | None = None, sigma: float = 2.0, window: int = 9, polyorder: int = 2,
+                 overwrite: bool = False, show_progress: bool | None = None) -> dict:
+    """Smooth ``view`` clip by clip into ``predictions/<name>`` of each split."""
+    if method not in METHODS:
+        raise StoreError(f"--method {method!r}: one of {', '.join(METHODS)}")
+    p = os.fspath(path)
+    group = st.open_store(p, mode="r+")
+    splits = splits or st.split_groups(group)
+    name = name or method
+    out_view = f"predictions/{name}"
+    if st.view_path(view) == out_view:
+        raise StoreError(f"--name {name!r}: would overwrite its own input view")
+    opts = {"method": method, "input_view": view}
+    if method == "gaussian":
+        opts["sigma_frames"] = sigma
+    if method == "savgol":
+        opts.update(window=window, polyorder=polyorder)
+    total = sum(group[s]["hand/verts"].shape[0] for s in splits)
+    with progress_bar(f"baseline {method}", total, unit="frames", enabled=show_progress) as advance:
+        for s in splits:
+            sg = group[s]
+            src = st.open_view(sg, view, p)
+            writer = begin_view(sg, out_view, {"kind": "prediction", "made_by": f"hoi {__version__} baseline",
+                                               **opts}, overwrite, p)
+            for a, n in zip(sg["clips/start"][:], sg["clips/length"][:]):
+                sl = slice(int(a), int(a + n))
+                writer.append({arr: smooth_clip(src[arr][sl], method, sigma=sigma, window=window,
+                                                polyorder=polyorder) for arr in PREDICTION_SPECS})
+                writer.flush()
+                advance(int(n))
+            end_view(sg, out_view, writer)
+    st.consolidate(p)
+    return {"store": p, "view": out_view, "splits": splits, **opts}

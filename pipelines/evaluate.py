@@ -1,0 +1,156 @@
+"""`hoi eval`: compare views of a split against its clean view (the paper's Table 1 metrics).
+
+MPJPE / MPVPE (mm) and acceleration error (mm/frame^2, inside clips) use every frame.
+The geometric metrics, intersection volume (cm^3, object voxelised solid at 2 mm, voxel
+centres inside the wrist-sealed hand), contact IoU (%, signed distance within +-2 mm)
+and penetration depth (mm), cost far more per frame: they run as dask tasks over
+blocks of frames, optionally on a seeded subsample (``frames_sample``), and the
+report says how many frames they used.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+
+import numpy as np
+
+from hoidata import metrics as M
+from hoidata import store as st
+from hoidata.errors import StoreError
+from hoidata.mano import load_mano
+
+from .perturb import resolve_mano
+from .progress import progress_bar
+from .runner import dask_client, run_in_order
+
+COLUMNS = (("mpjpe_mm", "MPJPE mm"), ("mpvpe_mm", "MPVPE mm"), ("iv_cm3", "IV cm^3"), ("ciou_pct", "C-IoU %"),
+           ("pd_mm", "PD mm"), ("accel_mm", "Accel mm/f^2"))
+
+
+def _object_mesh(group, o: int) -> tuple[np.ndarray, np.ndarray]:
+    vo = group["objects/mesh_vertex_offsets"]
+    fo = group["objects/mesh_face_offsets"]
+    v = group["objects/mesh_vertices"][int(vo[o]):int(vo[o + 1])]
+    f = group["objects/mesh_faces"][int(fo[o]):int(fo[o + 1])]
+    return np.asarray(v, np.float64), np.asarray(f, np.int64)
+
+
+def geometric_block(task: dict) -> dict:
+    """Worker task: IV, PD and per-frame contact IoU of each view on some frames."""
+    import zarr
+
+    g = zarr.open_group(task["store"], mode="r", use_consolidated=False)
+    sg = g[task["split"]]
+    frames = np.asarray(task["frames"])
+    objs = sg["frame/object"].get_orthogonal_selection((frames,))
+    R = sg["object/rotation"].get_orthogonal_selection((frames,)).astype(np.float64)
+    t = sg["object/translation"].get_orthogonal_selection((frames,)).astype(np.float64)
+    faces = np.asarray(task["hand_faces"], np.int64)
+    gt = sg["hand/verts"].get_orthogonal_selection((frames,)).astype(np.float64)
+    out: dict[str, dict[str, np.ndarray]] = {}
+    gt_contact = np.zeros(gt.shape[:2], bool)
+    meshes = {int(o): _object_mesh(g, int(o)) for o in np.unique(objs)}
+    for o, (ov, of) in meshes.items():
+        sel = objs == o
+        gt_contact[sel] = M.contact_masks(gt[sel], ov, of, task["threshold"], R[sel], t[sel])
+    for view in task["views"]:
+        vg = sg if view == "clean" else sg[view]
+        v = vg["hand/verts"].get_orthogonal_selection((frames,)).astype(np.float64)
+        iv = np.zeros(len(frames))
+        pd = np.zeros(len(frames))
+        ciou = np.zeros(len(frames))
+        for o, (ov, of) in meshes.items():
+            sel = objs == o
+            sv, sf = M.seal_wrist(v[sel], faces)
+            centres = M.object_voxel_centres(ov, of, task["pitch"])
+            iv[sel] = M.intersection_volumes(sv, sf, (centres, R[sel], t[sel]), pitch=task["pitch"])
+            pd[sel] = M.penetration_depth(v[sel], ov, of, R[sel], t[sel])
+            pc = M.contact_masks(v[sel], ov, of, task["threshold"], R[sel], t[sel])
+            ciou[sel] = M.per_frame_contact_iou(pc, gt_contact[sel])
+        out[view] = {"iv": iv, "pd": pd, "ciou": ciou}
+    return out
+
+
+def evaluate_store(path: str | os.PathLike, *, split: str = "test", views: list[str] | None = None,
+                   frames_sample: int | None = None, seed: int = 0, mano: str | os.PathLike | None = None,
+                   threshold: float = 0.002, pitch: float = 0.002, block: int = 64, workers: int | None = 0,
+                   scheduler: str | None = None, show_progress: bool | None = None) -> dict:
+    """Metrics of each view against the clean view of ``split``.
+
+    Returns ``{"split", "frames", "frames_geometric", "sampled", "views": {view: {mpjpe_mm, mpvpe_mm,
+    iv_cm3, ciou_pct, pd_mm, accel_mm, frames, ciou_frames, ciou_skipped}}}``.
+    """
+    p = os.fspath(path)
+    group = st.open_store(p)
+    if split not in group:
+        raise StoreError(f"{p}: split {split!r}: not in this store (splits: {', '.join(st.split_groups(group))})")
+    sg = group[split]
+    views = views or st.list_views(sg)[1:]
+    if not views:
+        raise StoreError(f"{p}: split {split!r} has no views to evaluate; run hoi perturb or hoi baseline first")
+    views = ["clean" if st.view_path(v) == "" else st.view_path(v) for v in views]
+    for v in views:
+        st.open_view(sg, v, p)  # exists and complete
+    F = sg["hand/verts"].shape[0]
+    if F == 0:
+        raise StoreError(f"{p}: split {split!r} has no frames")
+    chunk = sg["hand/verts"].chunks[0]
+    cs, cl = sg["clips/start"][:], sg["clips/length"][:]
+    gt_joints = sg["hand/joints"][:]
+    res: dict[str, dict] = {}
+    for v in views:
+        vg = sg if v == "clean" else sg[v]
+        joints = vg["hand/joints"][:]
+        vert_err = np.concatenate([M.per_frame_mpvpe(vg["hand/verts"][a:a + chunk], sg["hand/verts"][a:a + chunk])
+                                   for a in range(0, F, chunk)])
+        res[v] = {"mpjpe_mm": float(M.per_frame_mpjpe(joints, gt_joints).mean()),
+                  "mpvpe_mm": float(vert_err.mean()),
+                  "accel_mm": float(M.acceleration_error(joints, gt_joints, cs, cl)), "frames": int(F)}
+    # geometric metrics on all frames or a seeded subsample
+    if frames_sample and frames_sample < F:
+        frames = np.sort(np.random.default_rng(seed).choice(F, size=frames_sample, replace=False))
+    else:
+        frames = np.arange(F)
+    mano_paths = resolve_mano(group, mano, p)
+    faces = load_mano(mano_paths.get("right") or next(iter(mano_paths.values())), "right").faces
+    tasks = [{"store": p, "split": split, "views": views, "frames": frames[i:i + block].tolist(),
+              "hand_faces": faces, "threshold": threshold, "pitch": pitch} for i in range(0, len(frames), block)]
+    parts: dict[str, dict[str, list]] = {v: {"iv": [], "pd": [], "ciou": []} for v in views}
+    with dask_client(workers, scheduler) as client, \
+            progress_bar(f"eval {split}", len(frames), unit="frames", enabled=show_progress) as advance:
+        for i, out in run_in_order(client, geometric_block, tasks, key_prefix=f"hoi-eval-{uuid.uuid4().hex[:8]}"):
+            for v in views:
+                for k in ("iv", "pd", "ciou"):
+                    parts[v][k].append(out[v][k])
+            advance(len(tasks[i]["frames"]))
+    for v in views:
+        iv, pd, ciou = (np.concatenate(parts[v][k]) for k in ("iv", "pd", "ciou"))
+        used = np.isfinite(ciou)
+        res[v].update(iv_cm3=float(iv.mean()), pd_mm=float(pd.mean()),
+                      ciou_pct=float(ciou[used].mean()) if used.any() else float("nan"),
+                      ciou_frames=int(used.sum()), ciou_skipped=int((~used).sum()))
+    return {"store": p, "split": split, "frames": int(F), "frames_geometric": int(len(frames)),
+            "sampled": bool(len(frames) < F), "seed": seed, "threshold_m": threshold, "pitch_m": pitch, "views": res}
+
+
+def format_table(result: dict, labels: dict[str, str] | None = None, title: str | None = None) -> str:
+    """The paper's Table 1 layout: rows = views, columns MPJPE, MPVPE, IV, C-IoU, PD, Accel."""
+    labels = labels or {}
+    rows = [(labels.get(v, v), m) for v, m in result["views"].items()]
+    width = max([len(r[0]) for r in rows] + [12])
+    head = f"{'':<{width}}  " + "  ".join(f"{name:>12}" for _, name in COLUMNS)
+    lines = []
+    if title:
+        lines.append(title)
+    lines.append(f"split {result['split']}: {result['frames']} frames"
+                 + (f"; IV, C-IoU and PD on a seeded sample of {result['frames_geometric']} frames"
+                    if result["sampled"] else ""))
+    lines.append(head)
+    for label, m in rows:
+        lines.append(f"{label:<{width}}  " + "  ".join(f"{m[key]:>12.3f}" for key, _ in COLUMNS))
+    skipped = {v: m.get("ciou_skipped", 0) for v, m in result["views"].items()}
+    if any(skipped.values()):
+        lines.append("C-IoU skips frames where neither hand has contact: "
+                     + ", ".join(f"{labels.get(v, v)} {n}" for v, n in skipped.items()))
+    return "\n".join(lines)

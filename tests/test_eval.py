@@ -1,0 +1,88 @@
+"""`hoi eval` and `hoi baseline` through the CLI on a perturbed synthetic store."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import zarr
+from click.testing import CliRunner
+from scipy.ndimage import gaussian_filter1d
+from scipy.signal import savgol_filter
+
+from cli import cli
+from hoidata.perturb import mode_sigmas
+from pipelines.perturb import perturb_store
+
+
+@pytest.fixture(scope="module")
+def estore(store, tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "e.zarr"
+    shutil.copytree(store, out)
+    perturb_store(out, mode="translation", sigmas=mode_sigmas("translation"), seed=1, workers=0,
+                  splits=["test"], show_progress=False)
+    r = CliRunner().invoke(cli, ["baseline", str(out), "--view", "perturbed/translation", "--method", "gaussian",
+                                 "--sigma", "2", "--splits", "test", "--quiet"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(cli, ["baseline", str(out), "--view", "perturbed/translation", "--method", "savgol",
+                                 "--splits", "test", "--quiet"])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def test_eval_json_and_sanity(estore):
+    r = CliRunner().invoke(cli, ["eval", str(estore), "--pred", "clean", "--pred", "perturbed/translation",
+                                 "--pred", "predictions/gaussian", "--json", "--quiet"])
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.output)["views"]
+    keys = {"mpjpe_mm", "mpvpe_mm", "iv_cm3", "ciou_pct", "pd_mm", "accel_mm", "frames"}
+    assert all(keys <= set(v) for v in res.values())
+    assert res["clean"]["mpjpe_mm"] == 0 and res["clean"]["mpvpe_mm"] == 0 and res["clean"]["accel_mm"] == 0
+    assert res["clean"]["ciou_pct"] == 100.0
+    # translation-only noise: every joint and vertex moves by the same N(0, s^2 I) vector
+    n = res["perturbed/translation"]["frames"]
+    expected, se = 10 * np.sqrt(8 / np.pi), 10 * np.sqrt(3 - 8 / np.pi) / np.sqrt(n)
+    assert abs(res["perturbed/translation"]["mpjpe_mm"] - expected) < 4 * se
+    assert abs(res["perturbed/translation"]["mpvpe_mm"] - res["perturbed/translation"]["mpjpe_mm"]) < 1e-3
+    # smoothing i.i.d. noise must help on positions and a lot on jitter
+    assert res["predictions/gaussian"]["mpjpe_mm"] < res["perturbed/translation"]["mpjpe_mm"]
+    assert res["predictions/gaussian"]["accel_mm"] < 0.2 * res["perturbed/translation"]["accel_mm"]
+
+
+def test_eval_table_and_sample(estore):
+    r = CliRunner().invoke(cli, ["eval", str(estore), "--frames-sample", "40", "--quiet"])
+    assert r.exit_code == 0, r.output
+    assert "seeded sample of 40 frames" in r.output
+    for col in ("MPJPE mm", "MPVPE mm", "IV cm^3", "C-IoU %", "PD mm"):
+        assert col in r.output
+    assert "predictions/savgol" in r.output and "perturbed/translation" in r.output
+
+
+def test_baselines_smooth_inside_clips_only(estore):
+    g = zarr.open_group(str(estore), mode="r")
+    sg = g["test"]
+    x = sg["perturbed/translation/hand/joints"][:]
+    cs, cl = sg["clips/start"][:], sg["clips/length"][:]
+    got = sg["predictions/gaussian/hand/joints"][:]
+    sav = sg["predictions/savgol/hand/joints"][:]
+    for a, n in zip(cs, cl):
+        want = gaussian_filter1d(x[a:a + n].astype(np.float64), 2.0, axis=0, mode="nearest")
+        np.testing.assert_allclose(got[a:a + n], want, atol=1e-6)
+        np.testing.assert_allclose(sav[a:a + n], savgol_filter(x[a:a + n].astype(np.float64), 9, 2, axis=0),
+                                   atol=1e-6)
+    assert sg["predictions/gaussian"].attrs["sigma_frames"] == 2.0
+    assert sg["predictions/gaussian"].attrs["input_view"] == "perturbed/translation"
+
+
+def test_eval_unknown_view_is_one_line(estore):
+    r = CliRunner().invoke(cli, ["eval", str(estore), "--pred", "perturbed/nope"])
+    assert r.exit_code != 0 and "perturbed/nope" in r.output and "Traceback" not in r.output
+    assert len(r.output.strip().splitlines()) == 1
+
+
+def test_baseline_refuses_to_replace_without_overwrite(estore):
+    r = CliRunner().invoke(cli, ["baseline", str(estore), "--view", "perturbed/translation", "--method", "gaussian",
+                                 "--splits", "test"])
+    assert r.exit_code != 0 and "--overwrite" in r.output
