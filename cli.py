@@ -350,6 +350,68 @@ def eval_cmd(store, split, preds, frames_sample, seed, mano, workers, scheduler,
         click.echo(format_table(res))
 
 
+# --------------------------------------------------------------------------- train
+
+
+@cli.command("train")
+@click.argument("store", type=click.Path())
+@click.option("--view", default="perturbed/balanced", show_default=True, help="Input view to refine (the paper trains on balanced).")
+@click.option("--out", required=True, type=click.Path(), help="Run folder: config.json, log.jsonl, last.pt, best.pt.")
+@click.option("--model", "model_name", default="hstnet", show_default=True,
+              help="A registered model (built-in: hstnet; plugins via the hoi.models entry points).")
+@click.option("--preset", default="paper", show_default=True, type=click.Choice(["paper", "small", "tiny"]),
+              help="paper: the paper's sizes; small: a CPU-hour model; tiny: CPU smoke runs and tests.")
+@click.option("--config", "config_file", default=None, type=click.Path(exists=True),
+              help="JSON file of model config overrides (e.g. {\"spatial\": \"pointnet\"}).")
+@click.option("--spatial", default=None, type=click.Choice(["hierarchical", "pointnet"]), help="Tab. 4 ablation.")
+@click.option("--temporal", default=None, type=click.Choice(["long-short", "short-long", "long-only"]),
+              help="Tab. 4 ablation.")
+@click.option("--anchor", default="closest-vertex", show_default=True,
+              type=click.Choice(["closest-vertex", "object-center", "bbox-corners"]),
+              help="Tab. 3: which features array of the view to read.")
+@click.option("--steps", default=None, type=click.IntRange(1, None), help="Optimiser steps (default: --epochs).")
+@click.option("--epochs", default=None, type=click.IntRange(1, None), help="Epochs when --steps is not given (default 1).")
+@click.option("--batch-size", default=32, show_default=True, type=click.IntRange(1, None))
+@click.option("--lr", default=3e-4, show_default=True, type=float, help="Adam learning rate.")
+@click.option("--weight-decay", default=1e-6, show_default=True, type=float)
+@click.option("--device", default="auto", show_default=True, type=click.Choice(["auto", "cpu", "cuda"]))
+@click.option("--amp", is_flag=True, help="Mixed precision (bfloat16 on CPU, float16 on CUDA).")
+@click.option("--workers", default=0, show_default=True, type=click.IntRange(0, 64), help="DataLoader workers.")
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--val-every", default=200, show_default=True, type=click.IntRange(1, None), help="Steps between validations and checkpoints.")
+@click.option("--log-every", default=10, show_default=True, type=click.IntRange(1, None))
+@click.option("--resume", is_flag=True, help="Continue RUN/last.pt (optimiser, step, epoch position, RNG).")
+@click.option("--quiet", is_flag=True, help="No progress display.")
+def train_cmd(store, view, out, model_name, preset, config_file, spatial, temporal, anchor, steps, epochs,
+              batch_size, lr, weight_decay, device, amp, workers, seed, val_every, log_every, resume, quiet):
+    """Train a refiner on STORE: windows of VIEW (input) against the clean view (target).
+
+    \b
+    Example (CPU smoke run):
+      hoi train data/grab.zarr --view perturbed/balanced --out runs/tiny --preset tiny --steps 200
+    Multi-GPU:
+      torchrun --nproc_per_node 4 -m hstnet.train data/grab.zarr --out runs/paper
+    """
+    from hstnet.train import TrainConfig, train
+
+    overrides = {}
+    if config_file:
+        try:
+            overrides = json.loads(open(config_file).read())
+        except ValueError as err:
+            raise click.BadParameter(f"{config_file}: not JSON ({err})", param_hint="--config")
+    if spatial:
+        overrides["spatial"] = spatial
+    if temporal:
+        overrides["temporal"] = temporal
+    cfg = TrainConfig(store=store, view=view, out=out, model=model_name, preset=preset, model_overrides=overrides,
+                      anchor=anchor, steps=steps, epochs=epochs, batch_size=batch_size, lr=lr,
+                      weight_decay=weight_decay, device=device, amp=amp, workers=workers, seed=seed,
+                      val_every=val_every, log_every=log_every)
+    res = train(cfg, resume=resume, show_progress=False if quiet else None, log=lambda m: click.echo(m, err=True))
+    click.echo(f"run {res['out']}: step {res['step']}, best val MPJPE {res['best_val_mpjpe_mm']:.2f} mm")
+
+
 # --------------------------------------------------------------------------- inspect / validate
 
 

@@ -6,10 +6,13 @@ Hand: the synthetic MANO-layout hand (``hoidata.synth.hand_model.build_hand_arra
 ``seal_wrist``, 779 vertices / 1554 faces) when available, otherwise a closed 779-vertex
 lat-long ellipsoid of the same size. Object: an icosphere (``--subdiv`` 5: 10,242 vertices,
 6: 40,962) of radius 4 cm with a smooth bumpy deformation, posed per frame (world = local @ R + t).
-Hands are placed near the object, about half of them intersecting it. Baselines run in the same
+Each hand approaches the object until its deepest vertex is -8..+3 mm from the surface, so most
+frames touch or intersect it. Baselines run in the same
 process on the first ``--baseline-frames`` frames: trimesh voxelize + fill + ``contains`` per
 frame for IV (and ``contains`` on our cached centres), ``trimesh.proximity.signed_distance`` per
-frame for C-IoU and penetration.
+frame for C-IoU and penetration. trimesh's ``contains`` uses Embree when ``embreex`` is
+importable (the project does not depend on it; e.g. ``pip install --target DIR embreex`` and run
+with ``PYTHONPATH=DIR``); the header line says which ray engine was used.
 """
 
 from __future__ import annotations
@@ -66,11 +69,24 @@ def make_hand():
         return v, f, f"lat-long ellipsoid ({type(exc).__name__} loading the synthetic hand)"
 
 
-def make_object(subdiv: int, radius: float = 0.04):
+OBJ_RADIUS = 0.04
+
+
+def _bump(u: np.ndarray) -> np.ndarray:
+    """Radial scale of the object along unit directions ``u (..., 3)``."""
+    return 1 + 0.15 * np.sin(3 * u[..., 0]) * np.cos(2 * u[..., 1]) + 0.1 * u[..., 2] ** 2
+
+
+def _radial_excess(p: np.ndarray) -> np.ndarray:
+    """|p| minus the object's radius along p (metres, < 0 inside): a proxy for signed distance."""
+    r = np.linalg.norm(p, axis=-1)
+    return r - OBJ_RADIUS * _bump(p / r[..., None])
+
+
+def make_object(subdiv: int):
     s = trimesh.creation.icosphere(subdivisions=subdiv, radius=1.0)
-    u = s.vertices
-    bump = 1 + 0.15 * np.sin(3 * u[:, 0]) * np.cos(2 * u[:, 1]) + 0.1 * u[:, 2] ** 2
-    return u * bump[:, None] * radius, np.asarray(s.faces)
+    u = np.asarray(s.vertices)
+    return u * _bump(u)[:, None] * OBJ_RADIUS, np.asarray(s.faces)
 
 
 def timeit(fn, repeat: int = 1):
@@ -103,17 +119,24 @@ def main() -> None:
           f"{len(of)} faces; {n} frames; pitch {pitch * 1e3:g} mm; trimesh {trimesh.__version__}, "
           f"ray engine {engine}")
 
-    # poses: object R, t per frame; hand = rotated template whose side facing the object is
-    # placed -8..+4 mm from the object's (undeformed) radius, so most frames touch or intersect
+    # poses: object R, t per frame; the hand (random rotation) approaches the object along a
+    # random direction until its deepest vertex reaches a target radial depth in -8..+3 mm
+    # (negative: intersecting), using the object's analytic radial function
     R = Rotation.random(n, random_state=1).as_matrix()
     t = rng.normal(scale=0.2, size=(n, 3))
     hr = Rotation.random(n, random_state=2).as_matrix()
     dirs = rng.normal(size=(n, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     rot = np.einsum("vi,nji->nvj", hv0, hr)
-    facing = np.max(-np.einsum("nvi,ni->nv", rot, dirs), axis=1)  # hand's extent towards the object
-    dist = 0.04 * 1.05 + facing + rng.uniform(-0.008, 0.004, size=n)
-    hand_local = rot + (dirs * dist[:, None])[:, None, :]  # in the object's frame
+    target = rng.uniform(-0.008, 0.003, size=n)
+    lo_s, hi_s = np.zeros(n), np.full(n, 0.3)
+    for _ in range(40):  # bisection on the offset along dirs
+        mid = 0.5 * (lo_s + hi_s)
+        depth = _radial_excess(rot + (dirs * mid[:, None])[:, None, :]).min(axis=1)
+        far = depth > target
+        hi_s = np.where(far, mid, hi_s)
+        lo_s = np.where(far, lo_s, mid)
+    hand_local = rot + (dirs * hi_s[:, None])[:, None, :]  # in the object's frame
     gt_world = pose_points(hand_local, R, t)
     pred_world = gt_world + rng.normal(scale=0.004, size=(n, 1, 3)) + rng.normal(scale=0.001, size=gt_world.shape)
     obj_world = lambda i: trimesh.Trimesh(ov @ R[i] + t[i], of, process=False)  # noqa: E731
@@ -161,13 +184,18 @@ def main() -> None:
     s, _ = timeit(lambda: M.intersection_volumes(gt_world, hf, (cen, R, t), pitch=pitch), 3)
     fps = report("intersection_volumes (grid), voxels cached", s, n, base)
     print(f"  {'':<60s} {'':>11s}          {'':>10s}          {fps / base_b:9.1f}x baseline B")
-    m = min(n, nb)
+    m = min(n, 20)
+    cen_world = pose_points(cen, R[:m], t[:m])
+    s, iv_p = timeit(lambda: M.intersection_volumes(gt_world[:m], hf, cen_world, pitch=pitch))
+    report("intersection_volumes (points_inside), world centres (N,K,3)", s, m, base)
+    m = min(n, 1)
     s, iv_w = timeit(lambda: M.intersection_volumes(gt_world[:m], hf, (cen, R[:m], t[:m]), pitch=pitch, method="winding"))
     report("intersection_volumes (winding number), voxels cached", s, m, base)
     s1, _ = timeit(lambda: [M.intersection_volume(to_local(gt_world[i:i + 1], R[i:i + 1], t[i:i + 1])[0], hf, ov, of, pitch)
                             for i in range(n)])
     report("intersection_volume one frame per call, voxels cached", s1, n, base)
-    print(f"  check: grid vs winding |diff| max {np.abs(iv[:m] - iv_w).max():.2e} cm^3; "
+    print(f"  check: grid vs winding |diff| max {np.abs(iv[:m] - iv_w).max():.2e} cm^3, vs points "
+          f"{np.abs(iv[:len(iv_p)] - iv_p).max():.2e} cm^3; "
           f"grid vs trimesh contains on the same centres {np.abs(iv[:nb] - iv_c).max():.2e} cm^3; "
           f"vs trimesh's own voxel grid {np.abs(iv[:nb] - iv_tm).max():.3f} cm^3 (different lattice)")
 

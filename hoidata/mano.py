@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse
 
-from .errors import InputError
+from .errors import InputError, StoreError
 from .safe_pickle import BUILTIN_GLOBALS, NUMPY_GLOBALS, load_pickle
 
 N_VERTS = 778
@@ -361,3 +361,29 @@ class ManoLayer:
 def wrist_centre(verts: np.ndarray) -> np.ndarray:
     """Mean of the wrist-ring vertices: ``(..., 778, 3) -> (..., 3)``, same units."""
     return np.asarray(verts)[..., list(WRIST_RING_IDS), :].mean(axis=-2)
+
+
+def resolve_mano(group, mano: str | os.PathLike | None, store_path: str) -> dict[str, str]:
+    """MANO files for a store: ``mano`` if given, else the paths recorded at prepare time.
+
+    Each file's sha256 must equal the one the store was prepared with.
+    """
+    attrs = dict(group.attrs.get("hoi", {}))
+    want = attrs.get("mano") or {}
+    recorded = attrs.get("mano_paths") or {}
+    out = {}
+    for side, sha in want.items():
+        path = mano if mano is not None else recorded.get(side)
+        if path is None:
+            raise StoreError(f"{store_path}: root attrs 'hoi.mano_paths': no MANO path recorded for {side}; pass --mano")
+        try:
+            model = load_mano(path, side)
+        except InputError as err:
+            if mano is None:
+                raise StoreError(f"{store_path}: the MANO file recorded at prepare time is unusable ({err}); "
+                                 "pass --mano") from None
+            raise
+        if model.sha256 != sha:
+            raise InputError(model.path, "sha256", f"differs from the model the store was prepared with ({sha[:12]}...)")
+        out[side] = model.path
+    return out

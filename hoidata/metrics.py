@@ -26,8 +26,10 @@ symbolic perturbation for ties, so a column through an edge or vertex is never c
 missed; the nonzero winding rule decides inside. The same routine voxelises the object once and,
 per frame, runs the hand mesh's columns against the object's voxels (a prefix sum along z turns
 each inside interval of the hand into a voxel count), so IV costs O(hand triangles) per frame.
-:func:`winding_number` (generalised winding number, exact for closed meshes) is the independent
-reference and the path for arbitrary (off-lattice) query points.
+:func:`points_inside` applies the same exact predicate to arbitrary points (triangles binned by
+xy); it is the path for off-lattice centres and the inside test of the penetration depth.
+:func:`winding_number` (generalised winding number, O(points x triangles)) is the independent
+reference; the three agree except for points lying exactly on a surface.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ __all__ = [
     "mpvpe_root_aligned",
     "seal_wrist",
     "winding_number",
+    "points_inside",
     "object_voxel_centres",
     "intersection_volume",
     "intersection_volumes",
@@ -342,11 +345,26 @@ def _column_events(P: np.ndarray, faces: np.ndarray, vert_origin: np.ndarray,
         face, ri, rj, ci, cj = face[keep], ri[keep], rj[keep], ci[keep], cj[keep]
     if face.size == 0:
         return empty
-    px, py = ri * _FIX, rj * _FIX
+    hit, z, w = _crossings(X, P[:, 2], faces, face, ri * _FIX, rj * _FIX)
+    return face[hit], ci[hit], cj[hit], z, w
+
+
+def _crossings(X: np.ndarray, zv: np.ndarray, faces: np.ndarray, face: np.ndarray,
+               px: np.ndarray, py: np.ndarray):
+    """Exact ray-triangle predicate for (triangle, vertical line) pairs.
+
+    ``X (M,2) int64`` fixed-point vertex xy, ``zv (M,)`` vertex heights, ``faces (F,3)``;
+    pair ``p`` tests triangle ``face[p]`` against the vertical line at fixed-point
+    ``(px[p] + e, py[p] + e^2)`` (symbolic perturbation). Edge functions are evaluated in int64
+    in a canonical direction (lower vertex id first), so an edge shared by two triangles gets
+    bit-identical values in both and a line through it is counted exactly once.
+    Returns ``hit (P,) bool``, and for the hits the crossing height ``z`` and weight ``w``
+    (+1 where the triangle faces down, i.e. an upward line enters an outward-wound mesh).
+    """
     signs, efun = [], []
     for e in range(3):
         u, v = faces[face, e], faces[face, (e + 1) % 3]
-        swap = u > v  # canonical order lo -> hi: shared edges get bit-identical values
+        swap = u > v  # canonical order lo -> hi
         lo, hi = np.where(swap, v, u), np.where(swap, u, v)
         lx, ly = X[lo, 0], X[lo, 1]
         dx, dy = X[hi, 0] - lx, X[hi, 1] - ly
@@ -358,11 +376,115 @@ def _column_events(P: np.ndarray, faces: np.ndarray, vert_origin: np.ndarray,
         efun.append((E * flip).astype(np.float64))
     s0, s1, s2 = signs
     hit = (s0 != 0) & (s0 == s1) & (s1 == s2)
-    face, ci, cj = face[hit], ci[hit], cj[hit]
     e0, e1, e2 = efun[0][hit], efun[1][hit], efun[2][hit]
-    zf = P[faces[face], 2]  # (E,3)
+    zf = zv[faces[face[hit]]]  # (H,3)
     z = (e1 * zf[:, 0] + e2 * zf[:, 1] + e0 * zf[:, 2]) / (e0 + e1 + e2)
-    return face, ci, cj, z, -s0[hit].astype(np.int64)
+    return hit, z, -s0[hit].astype(np.int64)
+
+
+@dataclass
+class _XYBins:
+    """Triangles binned by the xy cells their bounding boxes overlap (for point-in-mesh)."""
+
+    lo: np.ndarray       # (2,) xy origin, metres
+    cell: float          # cell edge, metres
+    X: np.ndarray        # (V,2) int64 fixed-point vertex xy, _FIX steps per cell
+    zv: np.ndarray       # (V,) vertex z
+    faces: np.ndarray    # (F,3)
+    shape: tuple         # (nx, ny) cells
+    off: np.ndarray      # (nx*ny+1,) CSR offsets into tri
+    tri: np.ndarray      # triangle ids, cell by cell (cell id = i * ny + j)
+    zlo: np.ndarray      # (nx*ny,) lowest / highest vertex z of the cell's triangles: a point
+    zhi: np.ndarray      # outside [zlo, zhi] has winding 0 (nothing below, or all below)
+
+
+def _build_bins(verts: np.ndarray, faces: np.ndarray, cell: float | None = None) -> _XYBins:
+    v = np.asarray(verts, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    lo = v[:, :2].min(axis=0)
+    ext = float((v[:, :2].max(axis=0) - lo).max())
+    if cell is None:  # a third of the median edge: ~5 triangles per bin
+        tri = v[f]
+        cell = float(np.median(np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1))) / 3
+    cell = max(cell, ext / 2048, 1e-12)  # at most ~2048^2 bins
+    X = np.rint((v[:, :2] - lo) / cell * _FIX).astype(np.int64)
+    fx, fy = X[f, 0], X[f, 1]
+    imin, imax = fx.min(axis=1) // _FIX, fx.max(axis=1) // _FIX
+    jmin, jmax = fy.min(axis=1) // _FIX, fy.max(axis=1) // _FIX
+    nx, ny = int(imax.max()) + 1, int(jmax.max()) + 1
+    ni, nj = imax - imin + 1, jmax - jmin + 1
+    cnt = ni * nj
+    tri_id = np.repeat(np.arange(len(f)), cnt)
+    o = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    cid = (imin[tri_id] + o // nj[tri_id]) * ny + (jmin[tri_id] + o % nj[tri_id])
+    order = np.argsort(cid, kind="stable")
+    off = np.zeros(nx * ny + 1, dtype=np.int64)
+    np.cumsum(np.bincount(cid, minlength=nx * ny), out=off[1:])
+    tri_sorted = tri_id[order]
+    fz = v[:, 2][f]
+    zlo = np.full(nx * ny, np.inf)
+    zhi = np.full(nx * ny, -np.inf)
+    full = np.flatnonzero(off[1:] > off[:-1])
+    if full.size:
+        zlo[full] = np.minimum.reduceat(fz.min(axis=1)[tri_sorted], off[full])
+        zhi[full] = np.maximum.reduceat(fz.max(axis=1)[tri_sorted], off[full])
+    return _XYBins(lo, cell, X, v[:, 2].copy(), f, (nx, ny), off, tri_sorted, zlo, zhi)
+
+
+def _inside_binned(bins: _XYBins, pts: np.ndarray, pair_budget: int = 2_000_000) -> np.ndarray:
+    """Exact inside test (nonzero winding along +z) of ``pts (M,3)`` against a closed mesh."""
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros(len(pts), dtype=bool)
+    nx, ny = bins.shape
+    Q = np.rint((pts[:, :2] - bins.lo) / bins.cell * _FIX)
+    ok = np.all((Q >= 0) & (Q < np.array([nx, ny]) * _FIX), axis=1)
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return out
+    Q = Q[idx].astype(np.int64)
+    cid = (Q[:, 0] // _FIX) * ny + Q[:, 1] // _FIX
+    zin = (pts[idx, 2] >= bins.zlo[cid]) & (pts[idx, 2] <= bins.zhi[cid])
+    idx, Q, cid = idx[zin], Q[zin], cid[zin]
+    if idx.size == 0:
+        return out
+    cnt = bins.off[cid + 1] - bins.off[cid]
+    ends = np.cumsum(cnt)
+    s = 0
+    while s < len(idx):
+        # a chunk of points whose pairs fit the budget (at least one point)
+        e = max(s + 1, int(np.searchsorted(ends, (ends[s - 1] if s else 0) + pair_budget, "right")))
+        c = cnt[s:e]
+        pt = np.repeat(np.arange(s, e), c)
+        o = np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
+        face = bins.tri[bins.off[cid[pt]] + o]
+        hit, z, w = _crossings(bins.X, bins.zv, bins.faces, face, Q[pt, 0], Q[pt, 1])
+        ph = pt[hit]
+        below = z < pts[idx[ph], 2]
+        wind = np.bincount(ph[below] - s, weights=w[below], minlength=e - s)
+        out[idx[s:e]] = wind != 0
+        s = e
+    return out
+
+
+_BINS_CACHE = _LRU(16)
+
+
+def points_inside(points: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Which of ``points (..., 3)`` lie inside the closed mesh ``verts (V,3)``, ``faces (F,3)``:
+    ``(...) bool``, nonzero winding rule (any orientation; union for self-overlaps).
+
+    Counts signed crossings of the vertical line through each point below it, with exact
+    integer predicates (xy quantised to 2^-16 of a bin, a third of the median edge) and a symbolic
+    perturbation, against the triangles binned by xy (cached per mesh). Cost ~ points x the
+    triangles per bin. Points exactly on the surface follow the tie rule of
+    :func:`object_voxel_centres`.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    v = np.asarray(verts, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    _check_finite("points", p)
+    bins = _BINS_CACHE.get(_digest(v, f, extra=("bins",)), lambda: _build_bins(v, f))
+    return _inside_binned(bins, p.reshape(-1, 3)).reshape(p.shape[:-1])
 
 
 def _column_intervals(key: np.ndarray, z: np.ndarray, w: np.ndarray, open_top: float | None = None):
@@ -461,10 +583,9 @@ def _voxelise(verts: np.ndarray, faces: np.ndarray, pitch: float) -> _VoxelGrid:
     closed = _faces_closed(f)
     if bad.size:
         # Unbalanced columns (holes): decide their lattice points by the winding number.
-        order = np.lexsort((z, key))
-        ks, zs = key[order], z[order]
-        zlo = np.floor(zs[np.searchsorted(ks, bad, "left")]).astype(np.int64) + 1
-        zhi = np.floor(zs[np.searchsorted(ks, bad, "right") - 1]).astype(np.int64)
+        # (the whole column inside the mesh's z range: the missing crossing may be anywhere)
+        zlo = np.full(len(bad), int(np.ceil(V[:, 2].min())))
+        zhi = np.full(len(bad), int(np.floor(V[:, 2].max())))
         rep2, kz2 = _expand(zlo, zhi)
         kk2 = bad[rep2]
         cand = np.stack([kk2 % ni + origin[0], kk2 // ni + origin[1], kz2], axis=1)
@@ -547,6 +668,11 @@ def _hand_counts(grid: _VoxelGrid, hand_local: np.ndarray, hand_faces: np.ndarra
     return out
 
 
+def _check_finite(name: str, a: np.ndarray) -> None:
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} holds non-finite values (NaN/inf frames must be dropped first)")
+
+
 def _check_closed_hand(hand_faces: np.ndarray) -> None:
     if not _faces_closed(hand_faces):
         raise ValueError("the hand mesh is not closed (unmatched edges): seal MANO's wrist first "
@@ -563,8 +689,10 @@ def intersection_volume(hand_verts: np.ndarray, hand_faces: np.ndarray, obj_vert
     ``hand_faces (F,3)`` are counted; volume = count * pitch^3, in cm^3.
     """
     _check_closed_hand(hand_faces)
-    grid = _object_grid(obj_verts, obj_faces, pitch)
     hv = np.asarray(hand_verts, dtype=np.float64)[None]
+    _check_finite("hand_verts", hv)
+    _check_finite("obj_verts", np.asarray(obj_verts))
+    grid = _object_grid(obj_verts, obj_faces, pitch)
     return float(_hand_counts(grid, hv, hand_faces)[0] * pitch ** 3 * _M3_TO_CM3)
 
 
@@ -573,20 +701,27 @@ def _grid_of_centres(centres: np.ndarray, pitch: float) -> _VoxelGrid | None:
 
     def build():
         ijk = np.rint(c / pitch)
-        if c.size and np.abs(ijk * pitch - c).max() > 1e-6 * pitch:
+        if c.size and np.abs(ijk * pitch - c).max() > 1e-3 * pitch:  # float32 copies pass
             return None
         return _grid_from_ijk(ijk.astype(np.int64), pitch)
 
     return _GRID_CACHE.get(_digest(c, extra=("centres", float(pitch))), build)
 
 
-def _winding_counts(hand_verts: np.ndarray, hand_faces: np.ndarray, centres_per_frame) -> np.ndarray:
+def _counts_per_frame(hand_verts: np.ndarray, hand_faces: np.ndarray, centres_per_frame,
+                      method: str) -> np.ndarray:
+    """Centres inside each hand, one mesh at a time (the centres in each hand's box only)."""
     out = np.zeros(len(hand_verts), dtype=np.int64)
+    f = np.asarray(hand_faces, dtype=np.int64)
     for i, (hv, c) in enumerate(zip(hand_verts, centres_per_frame)):
         lo, hi = hv.min(axis=0), hv.max(axis=0)
         cand = c[np.all((c >= lo) & (c <= hi), axis=1)]
-        if len(cand):
-            out[i] = int((np.abs(winding_number(cand, hv, hand_faces)) >= 0.5).sum())
+        if len(cand) == 0:
+            continue
+        if method == "winding":
+            out[i] = int((np.abs(winding_number(cand, hv, f)) >= 0.5).sum())
+        else:
+            out[i] = int(_inside_binned(_build_bins(hv, f), cand).sum())
     return out
 
 
@@ -605,13 +740,17 @@ def intersection_volumes(hand_verts: np.ndarray, hand_faces: np.ndarray, centres
         * ``(K, 3)``: centres in the hands' frame, the same for every frame.
         * ``(N, K, 3)``: world centres per frame (arbitrary points; winding-number path).
     pitch : voxel edge (metres) the centres were made with; volume = count * pitch^3.
-    method : ``"grid"`` (exact column counting; needs lattice centres ``pitch * integers``),
-        ``"winding"`` (generalised winding number of the centres in each hand's bounding box;
-        O(candidates * F) per frame), or ``"auto"`` (grid when possible).
+    method : ``"grid"``: exact column counting against the object's lattice (needs lattice
+        centres ``pitch * integers``; O(hand triangles) per frame); ``"points"``: the exact
+        per-point test of :func:`points_inside` on the centres in each hand's bounding box (any
+        centres); ``"winding"``: generalised winding number of those centres (reference;
+        O(candidates x F) per frame); ``"auto"``: grid when the centres allow it, else points.
+        All three agree except for centres lying exactly on the hand's surface.
     """
     hv = np.asarray(hand_verts, dtype=np.float64)
     if hv.ndim != 3 or hv.shape[-1] != 3:
         raise ValueError(f"hand_verts must be (N, V, 3), got {hv.shape}")
+    _check_finite("hand_verts", hv)
     _check_closed_hand(hand_faces)
     n = len(hv)
     if isinstance(centres, tuple):
@@ -629,20 +768,20 @@ def intersection_volumes(hand_verts: np.ndarray, hand_faces: np.ndarray, centres
             c_local, hl, per_frame = None, hv, c
         else:
             raise ValueError(f"centres must be (K,3), (N,K,3) or a (centres, R, t) tuple, got {c.shape}")
-    if method not in ("auto", "grid", "winding"):
+    if method not in ("auto", "grid", "points", "winding"):
         raise ValueError(f"unknown method {method!r}")
     grid = None
-    if c_local is not None and method != "winding":
+    if c_local is not None and method in ("auto", "grid"):
         grid = _grid_of_centres(c_local, pitch)
         if grid is None and method == "grid":
-            raise ValueError("centres are not lattice points pitch * integers; use method='winding'")
+            raise ValueError("centres are not lattice points pitch * integers; use method='points'")
     if per_frame is not None and method == "grid":
         raise ValueError("method='grid' needs local centres (K,3) or a (centres, R, t) tuple")
     if grid is not None:
         counts = _hand_counts(grid, hl, hand_faces, chunk=chunk)
     else:
         frames = per_frame if per_frame is not None else (c_local for _ in range(n))
-        counts = _winding_counts(hl, hand_faces, frames)
+        counts = _counts_per_frame(hl, hand_faces, frames, "winding" if method == "winding" else "points")
     return counts * pitch ** 3 * _M3_TO_CM3
 
 
@@ -806,6 +945,7 @@ def signed_distance_to_mesh(points: np.ndarray, obj_verts: np.ndarray, obj_faces
     for closed, consistently outward-wound meshes. The mesh structures are cached.
     """
     p = np.asarray(points, dtype=np.float64)
+    _check_finite("points", p)
     idx = _mesh_index(obj_verts, obj_faces)
     return _signed_distance_local(idx, p.reshape(-1, 3)).reshape(p.shape[:-1])
 
@@ -815,6 +955,7 @@ def signed_distance_to_mesh(points: np.ndarray, obj_verts: np.ndarray, obj_faces
 
 def _to_object_frame(verts: np.ndarray, R, t) -> np.ndarray:
     v = np.asarray(verts, dtype=np.float64)
+    _check_finite("hand vertices", v)
     if (R is None) != (t is None):
         raise ValueError("give both R and t, or neither")
     if R is None:
@@ -884,6 +1025,8 @@ def penetration_depth(hand_verts: np.ndarray, obj_verts: np.ndarray, obj_faces: 
     idx = _mesh_index(obj_verts, obj_faces)
     pts = hv.reshape(-1, 3)
     cand = np.flatnonzero(np.all((pts >= idx.lo) & (pts <= idx.hi), axis=1))
+    if cand.size:  # exact inside test first: distances only for the vertices inside
+        cand = cand[points_inside(pts[cand], obj_verts, obj_faces)]
     depth = np.zeros(len(pts))
     if cand.size:
         sd = _signed_distance_local(idx, pts[cand])

@@ -10,7 +10,7 @@ from hoidata.errors import StoreError
 from hoidata.smoothing import METHODS, smooth_clip
 
 from .framewriter import SplitWriter
-from .progress import progress_bar
+from hoidata.progress import progress_bar
 
 PREDICTION_SPECS = {k: st.FRAME_SPECS[k] for k in ("hand/verts", "hand/joints")}
 

@@ -20,8 +20,8 @@ from hoidata import store as st
 from hoidata.errors import StoreError
 from hoidata.mano import load_mano
 
-from .perturb import resolve_mano
-from .progress import progress_bar
+from hoidata.mano import resolve_mano
+from hoidata.progress import progress_bar
 from .runner import dask_client, run_in_order
 
 COLUMNS = (("mpjpe_mm", "MPJPE mm"), ("mpvpe_mm", "MPVPE mm"), ("iv_cm3", "IV cm^3"), ("ciou_pct", "C-IoU %"),

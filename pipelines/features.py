@@ -11,7 +11,7 @@ from hoidata.errors import StoreError
 from hoidata.features import ANCHORS, anchor_points, fixed_anchor_offsets, object_tree
 from hoidata.views import features_for_frames
 
-from .progress import progress_bar
+from hoidata.progress import progress_bar
 
 _DESCRIPTIONS = {
     "object-center": "offset from hand vertex i to the object's centre (mean of its surface samples), posed",

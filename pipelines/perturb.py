@@ -21,41 +21,15 @@ import numpy as np
 from hoidata import __version__
 from hoidata import store as st
 from hoidata.errors import InputError, StoreError
-from hoidata.mano import ManoLayer, load_mano
+from hoidata.mano import ManoLayer, load_mano, resolve_mano
 from hoidata.perturb import Sigmas, perturb_params
 from hoidata.views import features_for_frames, hands_from_params
 
 from .ledger import read_ledger, remove_ledger, write_ledger
-from .progress import progress_bar
+from hoidata.progress import progress_bar
 from .runner import dask_client, run_in_order
 
 VIEW_SPECS = ("hand/verts", "hand/joints", "features/closest_offset", "features/closest_index")
-
-
-def resolve_mano(group, mano: str | os.PathLike | None, store_path: str) -> dict[str, str]:
-    """MANO files for a store: ``mano`` if given, else the paths recorded at prepare time.
-
-    Each file's sha256 must equal the one the store was prepared with.
-    """
-    attrs = st.hoi_attrs(group)
-    want = attrs.get("mano") or {}
-    recorded = attrs.get("mano_paths") or {}
-    out = {}
-    for side, sha in want.items():
-        path = mano if mano is not None else recorded.get(side)
-        if path is None:
-            raise StoreError(f"{store_path}: root attrs 'hoi.mano_paths': no MANO path recorded for {side}; pass --mano")
-        try:
-            model = load_mano(path, side)
-        except InputError as err:
-            if mano is None:
-                raise StoreError(f"{store_path}: the MANO file recorded at prepare time is unusable ({err}); "
-                                 "pass --mano") from None
-            raise
-        if model.sha256 != sha:
-            raise InputError(model.path, "sha256", f"differs from the model the store was prepared with ({sha[:12]}...)")
-        out[side] = model.path
-    return out
 
 
 @functools.lru_cache(maxsize=8)

@@ -35,7 +35,7 @@ from hoidata import store as st
 
 from .framewriter import SplitWriter
 from .ledger import read_ledger, remove_all_ledgers, remove_ledger, write_ledger
-from .progress import progress_bar
+from hoidata.progress import progress_bar
 from .runner import dask_client, run_in_order
 
 #: TOCH / HST-Net split of GRAB by object (DESIGN section 3); every other object is train.

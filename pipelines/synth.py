@@ -6,7 +6,7 @@ import os
 
 from hoidata.synth.grab import write_grab_root
 
-from .progress import progress_bar
+from hoidata.progress import progress_bar
 
 
 def synth_grab(out: str | os.PathLike, *, subjects: int = 2, sequences_per_subject: int = 6,

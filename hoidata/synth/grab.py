@@ -54,7 +54,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -684,7 +684,7 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     obj_tree = cKDTree(mverts @ R0.T + t0)
     for _ in range(4):
         v0 = hf.verts[hf.index(0.1)] @ R_start.T + P_start
-        P_start[2] += max(0.0, table_z + 0.03 - float(v0[:, 2].min()))
+        P_start[2] += max(0.0, table_z + 0.05 - float(v0[:, 2].min()))
         v0 = hf.verts[hf.index(0.1)] @ R_start.T + P_start
         gap0 = float(obj_tree.query(v0, k=1)[0].min())
         if gap0 >= START_DISTANCE:
@@ -711,7 +711,7 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     R_end = Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix() @ R_h[a6]
     P_end = P_start + rng.normal(0, 0.03, 3)
     v_end = hf.verts[getattr(grasp, 'preshape', 0)] @ R_end.T + P_end
-    P_end[2] += max(0.0, table_z + 0.03 - float(v_end[:, 2].min()))
+    P_end[2] += max(0.0, table_z + 0.05 - float(v_end[:, 2].min()))
     idd = slice(a7, T)
     s_ret = _minjerk((t[idd] - a7) / D["retreat"])
     P_h[idd] = P_rel + s_ret[:, None] * (P_end - P_rel) + up * (0.05 * np.sin(math.pi * s_ret))[:, None]
@@ -720,7 +720,7 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     env_h = np.clip(_ramp(t, a1 - 0.3 * D["approach"], a1 - 0.6 * D["approach"])
                     + _ramp(t, a7, a7 + 0.5 * D["retreat"]), 0, 1)
     P_h += _smooth_noise(rng, T, 3, 0.006, 15) * env_h[:, None]
-    R_h = np.einsum("nij,njk->nik", Rotation.from_rotvec(_smooth_noise(rng, T, 3, 0.05, 15) * env_h[:, None]).as_matrix(), R_h)
+    R_h = np.einsum("nij,njk->nik", Rotation.from_rotvec(_smooth_noise(rng, T, 3, 0.03, 15) * env_h[:, None]).as_matrix(), R_h)
     # fingers: relaxed -> open pre-shape -> grasp -> open
     c_open = hf.coeffs[getattr(grasp, 'preshape', 0)]
     pose = np.empty((T, N_COMPS))
@@ -739,11 +739,14 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     # ---------------------------------------------------------------- the other hand
     of = kits[other].frame(f"{spec.sbj}", subj[other])
     R_idle = _hand_rotation(of, np.array([0.0, 0.0, -1.0]), np.array([sgn * 0.3, 1.0, 0.0]))
-    P_idle = np.array([t0[0] - sgn * rng.uniform(0.42, 0.5), rng.uniform(-0.42, -0.36), table_z + 0.06])
-    P_idle = P_idle - R_idle @ of.palm_centre
+    # resting on the other side, clear of the object (its size counted) and above the table
+    lateral = 0.30 + radius_o + rng.uniform(0.0, 0.08)
+    P_idle = np.array([t0[0] - sgn * lateral, rng.uniform(-0.42, -0.36), 0.0]) - R_idle @ of.palm_centre
+    idle_low = float((of.verts[of.index(0.15)] @ R_idle.T)[:, 2].min())
+    P_idle[2] = table_z + 0.035 - idle_low
     R2 = np.broadcast_to(R_idle, (T, 3, 3)).copy()
-    P2 = P_idle + _smooth_noise(rng, T, 3, 0.008, 25)
-    R2 = np.einsum("nij,njk->nik", Rotation.from_rotvec(_smooth_noise(rng, T, 3, 0.05, 25)).as_matrix(), R2)
+    P2 = P_idle + _smooth_noise(rng, T, 3, 0.004, 25)
+    R2 = np.einsum("nij,njk->nik", Rotation.from_rotvec(_smooth_noise(rng, T, 3, 0.02, 25)).as_matrix(), R2)
     pose2 = np.broadcast_to(of.coeffs[of.index(0.15)], (T, N_COMPS)).copy()
     pose2[:, :6] += _smooth_noise(rng, T, 6, 0.03, 20)
     touch = None
@@ -758,6 +761,18 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
             R2 = _slerp_seq_batch(R2, R_att, w)
             P2 = P2 + w[:, None] * (P_att - P2)
             pose2 = pose2 + w[:, None] * (of.coeffs[ci2] - pose2)
+            # keep the transitions above the table (the attached stretch is checked in _touch)
+            moving = np.flatnonzero((w > 0) & (w < 1))
+            if len(moving):
+                ci_t = np.rint(np.interp(w[moving], [0, 1], [of.index(0.15), ci2])).astype(int)
+                low = np.einsum("nvj,nij->nvi", of.verts[ci_t], R2[moving])[:, :, 2].min(axis=1)
+                for _ in range(4):
+                    deficit = np.zeros(T)
+                    deficit[moving] = np.maximum(0.0, table_z + 0.01 - (low + P2[moving, 2]))
+                    if deficit.max() <= 0:
+                        break
+                    env = gaussian_filter1d(maximum_filter1d(deficit, size=21), 4.0)
+                    P2[:, 2] += env * (1.0 - w)  # fades out where the hand is attached
     hands[other] = (R2, P2, pose2)
 
     # ---------------------------------------------------------------- contacts

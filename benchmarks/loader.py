@@ -1,0 +1,104 @@
+"""Random-window read rates: naive Zarr reads vs the chunk-aware WindowDataset vs a .npy memmap.
+
+    python benchmarks/loader.py STORE [--view perturbed/balanced] [--split train] [--windows 2000]
+
+The baseline is a raw ``.npy`` memmap of the same array (the view's hand/verts), written
+to a temporary folder and read in the same process, window by window in the same random
+order. Prints windows/s for: naive Zarr (one read per window), the WindowDataset read
+path alone (verts only, chunk-aware order), the full WindowDataset item, and the full item
+through a DataLoader with workers; and each one's ratio to the memmap rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import zarr  # noqa: E402
+
+from hoidata.torchdata import ChunkAwareSampler, WindowDataset, _ChunkCache  # noqa: E402
+
+
+def rate(n: int, seconds: float) -> float:
+    return n / max(seconds, 1e-9)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("store")
+    ap.add_argument("--view", default="perturbed/balanced")
+    ap.add_argument("--split", default="train")
+    ap.add_argument("--windows", type=int, default=2000)
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+
+    ds = WindowDataset(args.store, args.split, args.view)
+    g = zarr.open_group(args.store, mode="r")
+    arr = g[args.split][args.view]["hand/verts"] if args.view != "clean" else g[args.split]["hand/verts"]
+    sampler = ChunkAwareSampler(ds, seed=0)
+    order = np.array(list(sampler))
+    reps = int(np.ceil(args.windows / max(len(order), 1)))
+    order = np.concatenate([order] * reps)[: args.windows]
+    starts = ds.starts[order]
+    T = ds.length
+    print(f"{args.store} {args.split}/{args.view}: {len(ds)} windows of {T} frames, chunk {ds.chunk} frames, "
+          f"{len(order)} reads")
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "verts.npy"
+        np.save(path, arr[:])
+        mm = np.load(path, mmap_mode="r")
+        t0 = time.perf_counter()
+        for s in starts:
+            np.array(mm[s:s + T])
+        base = rate(len(starts), time.perf_counter() - t0)
+    print(f"  .npy memmap (baseline)          {base:>10,.0f} windows/s")
+
+    n_naive = min(len(starts), 300)
+    t0 = time.perf_counter()
+    for s in starts[:n_naive]:
+        arr[int(s):int(s) + T]
+    naive = rate(n_naive, time.perf_counter() - t0)
+    print(f"  zarr, one read per window       {naive:>10,.0f} windows/s  ({naive / base:6.1%} of memmap)")
+
+    cache = _ChunkCache(16)
+    t0 = time.perf_counter()
+    for s in starts:
+        cache.window(arr, "v", int(s), T, ds.chunk)
+    cached = rate(len(starts), time.perf_counter() - t0)
+    print(f"  zarr, chunk cache, same array   {cached:>10,.0f} windows/s  ({cached / base:6.1%} of memmap)")
+
+    t0 = time.perf_counter()
+    for i in order:
+        ds[int(i)]
+    full = rate(len(order), time.perf_counter() - t0)
+    print(f"  WindowDataset item (9 arrays)   {full:>10,.0f} windows/s  (inputs, targets, pose, ids)")
+
+    import torch
+    from torch.utils.data import DataLoader
+
+    class _Fixed(torch.utils.data.Sampler):
+        def __iter__(self):
+            return iter(order.tolist())
+
+        def __len__(self):
+            return len(order)
+
+    for workers in sorted({0, args.workers}):
+        dl = DataLoader(ds, batch_size=32, sampler=_Fixed(), num_workers=workers,
+                        multiprocessing_context="fork" if workers else None)
+        t0 = time.perf_counter()
+        n = sum(b["verts_in"].shape[0] for b in dl)
+        r = rate(n, time.perf_counter() - t0)
+        print(f"  DataLoader, {workers} workers, batch 32  {r:>10,.0f} windows/s")
+
+
+if __name__ == "__main__":
+    main()

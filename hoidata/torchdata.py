@@ -1,0 +1,193 @@
+"""Training windows from a store, for torch.
+
+:class:`WindowDataset` returns one window of ``T`` frames of a split: the input view's
+hand vertices and features (the hand-centric representation R), the clean vertices and
+joints (targets), the object's pose and points, and ids.
+
+Zarr's cost is per read, not per byte (a separate 30-frame read runs at a few hundred
+windows/s), so the dataset decodes whole chunks and keeps the last few in a small LRU
+cache; :class:`ChunkAwareSampler` orders windows chunk by chunk (shuffled at both levels,
+seeded per epoch) so consecutive windows hit the cache. The store is opened lazily in
+each DataLoader worker (fork, spawn and forkserver all work); only paths and small
+index arrays are pickled.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+
+import numpy as np
+
+from . import store as st
+from .errors import StoreError
+from .features import ANCHORS
+
+
+class _ChunkCache:
+    """Decoded chunks of zarr arrays, least recently used evicted."""
+
+    def __init__(self, size: int):
+        self.size = max(2, int(size))
+        self._data: OrderedDict = OrderedDict()
+
+    def get(self, arr, key: str, c: int, chunk: int) -> np.ndarray:
+        k = (key, c)
+        hit = self._data.get(k)
+        if hit is not None:
+            self._data.move_to_end(k)
+            return hit
+        block = arr[c * chunk:(c + 1) * chunk]
+        self._data[k] = block
+        while len(self._data) > self.size:
+            self._data.popitem(last=False)
+        return block
+
+    def window(self, arr, key: str, start: int, length: int, chunk: int) -> np.ndarray:
+        c0, c1 = start // chunk, (start + length - 1) // chunk
+        if c0 == c1:
+            return self.get(arr, key, c0, chunk)[start - c0 * chunk:start - c0 * chunk + length]
+        parts = [self.get(arr, key, c, chunk) for c in range(c0, c1 + 1)]
+        block = np.concatenate(parts, axis=0)
+        return block[start - c0 * chunk:start - c0 * chunk + length]
+
+
+class WindowDataset:
+    """Windows of ``split`` with inputs from ``view`` (a torch map-style Dataset).
+
+    Parameters
+    ----------
+    store : path of a complete store.
+    split : ``train``, ``val`` or ``test``.
+    view : input view (``perturbed/balanced``; ``clean`` for an identity task).
+    anchor : which features array of the view to read (paper Tab. 3): ``closest-vertex``,
+        ``object-center`` or ``bbox-corners``.
+    cache_chunks : decoded chunks kept per array.
+
+    Each item is a dict of numpy arrays (the default collate makes tensors):
+    ``verts_in (T,778,3) f4`` m, ``feat_in (T,778,3A) f4`` m, ``verts_gt (T,778,3)``,
+    ``joints_gt (T,21,3)``, ``rotation (T,3,3)``, ``translation (T,3)``, ``object_centre
+    (T,3)`` (the posed centroid of the object's samples), ``object_points (P,3)`` local,
+    ``is_left (T,) bool``, ``window``, ``start``, ``sequence``, ``object`` (ints).
+    """
+
+    def __init__(self, store: str | os.PathLike, split: str, view: str = "perturbed/balanced",
+                 anchor: str = "closest-vertex", cache_chunks: int = 8, windows: np.ndarray | None = None):
+        self.store = os.fspath(store)
+        self.split = split
+        self.view = view
+        if anchor not in ANCHORS:
+            raise StoreError(f"anchor {anchor!r}: one of {', '.join(ANCHORS)}")
+        self.anchor = anchor
+        self.feature_array = ANCHORS[anchor]
+        self.cache_chunks = cache_chunks
+        group = st.open_store(self.store)
+        if split not in group:
+            raise StoreError(f"{self.store}: split {split!r}: not in this store")
+        sg = group[split]
+        vg = st.open_view(sg, view, self.store)
+        if self.feature_array not in vg:
+            raise StoreError(f"{self.store}: view {view!r}: has no {self.feature_array} "
+                             f"(run hoi features --view {view} --anchor {anchor})")
+        ws = sg["windows/start"]
+        self.length = int(ws.attrs.get("length", sg["windows"].attrs.get("length", 30)))
+        self.starts = np.asarray(ws[:], np.int64) if windows is None else np.asarray(windows, np.int64)
+        self.chunk = int(sg["hand/verts"].chunks[0])
+        self.feature_dim = int(vg[self.feature_array].shape[-1])
+        self._group = None
+        self._pid = None
+
+    def __len__(self) -> int:
+        return int(len(self.starts))
+
+    # -- lazily opened per process
+    def _open(self):
+        if self._group is None or self._pid != os.getpid():
+            import zarr
+
+            self._group = zarr.open_group(self.store, mode="r")
+            sg = self._group[self.split]
+            vg = sg if st.view_path(self.view) == "" else sg[self.view]
+            self._arrays = {
+                "verts_in": vg["hand/verts"], "feat_in": vg[self.feature_array],
+                "verts_gt": sg["hand/verts"], "joints_gt": sg["hand/joints"],
+                "rotation": sg["object/rotation"], "translation": sg["object/translation"],
+                "object": sg["frame/object"], "sequence": sg["frame/sequence"], "is_left": sg["frame/is_left"],
+            }
+            points = self._group["objects/points"][:]
+            self._points = points
+            self._centroids = points.astype(np.float64).mean(axis=1)
+            self._cache = _ChunkCache(self.cache_chunks * 2)
+            self._pid = os.getpid()
+        return self._arrays
+
+    def chunk_of(self, i: int) -> int:
+        """The chunk holding the first frame of window ``i``."""
+        return int(self.starts[i] // self.chunk)
+
+    def __getitem__(self, i: int) -> dict:
+        arrays = self._open()
+        s = int(self.starts[i])
+        T = self.length
+        item = {k: self._cache.window(a, k, s, T, self.chunk) for k, a in arrays.items()}
+        o = int(item["object"][0])
+        R = item["rotation"].astype(np.float64)
+        t = item["translation"].astype(np.float64)
+        centre = np.einsum("i,nij->nj", self._centroids[o], R) + t
+        return {
+            "verts_in": np.ascontiguousarray(item["verts_in"], np.float32),
+            "feat_in": np.ascontiguousarray(item["feat_in"], np.float32),
+            "verts_gt": np.ascontiguousarray(item["verts_gt"], np.float32),
+            "joints_gt": np.ascontiguousarray(item["joints_gt"], np.float32),
+            "rotation": item["rotation"].astype(np.float32),
+            "translation": item["translation"].astype(np.float32),
+            "object_centre": centre.astype(np.float32),
+            "object_points": self._points[o],
+            "is_left": np.asarray(item["is_left"], bool),
+            "window": np.int64(i), "start": np.int64(s), "sequence": np.int64(item["sequence"][0]),
+            "object": np.int64(o),
+        }
+
+
+class ChunkAwareSampler:
+    """Windows ordered chunk group by chunk group (both levels shuffled, seeded by epoch).
+
+    With ``num_replicas > 1`` (DDP) each rank takes a contiguous run of that order, every
+    rank the same number of windows (padded by wrapping around), as
+    ``torch.utils.data.DistributedSampler`` does.
+    """
+
+    def __init__(self, dataset: WindowDataset, shuffle: bool = True, seed: int = 0,
+                 num_replicas: int = 1, rank: int = 0, group_chunks: int = 1):
+        self.dataset = dataset
+        self.shuffle = shuffle
+        self.seed = int(seed)
+        self.epoch = 0
+        self.num_replicas = int(num_replicas)
+        self.rank = int(rank)
+        keys = dataset.starts // (dataset.chunk * max(1, group_chunks))
+        self._groups = [np.flatnonzero(keys == k) for k in np.unique(keys)]
+        n = len(dataset)
+        self.num_samples = -(-n // self.num_replicas) if n else 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def _order(self) -> np.ndarray:
+        rng = np.random.default_rng([self.seed, self.epoch])
+        groups = list(self._groups)
+        if self.shuffle:
+            groups = [groups[i] for i in rng.permutation(len(groups))]
+            groups = [g[rng.permutation(len(g))] for g in groups]
+        return np.concatenate(groups) if groups else np.zeros(0, np.int64)
+
+    def __iter__(self):
+        order = self._order()
+        if self.num_replicas > 1 and len(order):
+            # pad by wrapping, then give each rank a contiguous run (keeps chunk locality)
+            order = np.resize(order, self.num_samples * self.num_replicas)
+            order = order[self.rank * self.num_samples:(self.rank + 1) * self.num_samples]
+        return iter(order.tolist())
+
+    def __len__(self) -> int:
+        return self.num_samples if self.num_replicas > 1 else len(self.dataset)

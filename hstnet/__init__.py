@@ -1,0 +1,1 @@
+"""hstnet: the HST-Net model, its trainer and the refiner (reads stores through hoidata)."""

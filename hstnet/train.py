@@ -1,0 +1,359 @@
+"""A thin trainer for HST-Net (or any registered model): a config dataclass and a plain loop.
+
+    hoi train STORE --view perturbed/balanced --out runs/hst --preset tiny --steps 200
+    torchrun --nproc_per_node 2 -m hstnet.train STORE --view perturbed/balanced --out runs/hst
+
+Writes ``RUN/config.json`` (everything that made the run: options, model config, store
+and MANO hashes), ``RUN/log.jsonl`` (one JSON object per logged step: step, loss, lr,
+windows_per_s; validation lines add val_mpjpe_mm and val_mpvpe_mm), ``RUN/last.pt``
+and ``RUN/best.pt`` (lowest validation MPJPE). ``--resume`` continues from ``last.pt``
+with the optimiser state, step counter, position in the epoch and RNG state.
+Loss: the squared L2 distance to the clean vertices (the paper's L_recons), in the
+network's normalised units (see :class:`hstnet.model.HSTNet`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hoidata import store as st
+from hoidata.errors import HoiError, StoreError
+from hoidata.torchdata import ChunkAwareSampler, WindowDataset
+
+from .registry import build_model
+
+
+@dataclass
+class TrainConfig:
+    """Every option of a training run (saved as RUN/config.json)."""
+
+    store: str
+    view: str = "perturbed/balanced"
+    out: str = "runs/hstnet"
+    model: str = "hstnet"
+    preset: str = "paper"
+    model_overrides: dict = field(default_factory=dict)
+    anchor: str = "closest-vertex"
+    steps: int | None = None
+    epochs: int | None = None
+    batch_size: int = 32
+    lr: float = 3e-4
+    weight_decay: float = 1e-6
+    device: str = "auto"
+    amp: bool = False
+    workers: int = 0
+    seed: int = 0
+    log_every: int = 10
+    val_every: int = 200
+    val_windows: int | None = 256
+    grad_clip: float | None = 1.0
+    train_split: str = "train"
+    val_split: str = "val"
+
+
+class _Skip:
+    """A sampler that starts ``skip`` items into another (resuming mid-epoch)."""
+
+    def __init__(self, sampler, skip: int):
+        self.sampler, self.skip = sampler, skip
+
+    def __iter__(self):
+        it = iter(self.sampler)
+        for _ in range(self.skip):
+            next(it, None)
+        return it
+
+    def __len__(self):
+        return max(0, len(self.sampler) - self.skip)
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise HoiError("--device cuda: no CUDA device is available")
+    return torch.device(name)
+
+
+def joint_regressor(store_path: str, mano: str | None = None) -> torch.Tensor:
+    """(16, 778) dense MANO joint regressor of the store's model (for validation MPJPE)."""
+    from hoidata.mano import load_mano
+    from hoidata.mano import resolve_mano
+
+    group = st.open_store(store_path)
+    paths = resolve_mano(group, mano, store_path)
+    model = load_mano(paths.get("right") or next(iter(paths.values())), "right")
+    return torch.tensor(np.asarray(model.arrays["J_regressor"].todense()), dtype=torch.float32)
+
+
+def joints_from_verts(verts: torch.Tensor, regressor: torch.Tensor) -> torch.Tensor:
+    """(..., 778, 3) -> (..., 21, 3): regressed MANO joints, then the 5 tip vertices."""
+    from hoidata.mano import TIP_VERTEX_IDS
+
+    j = torch.einsum("jv,...vc->...jc", regressor.to(verts), verts)
+    return torch.cat([j, verts[..., list(TIP_VERTEX_IDS), :]], dim=-2)
+
+
+def mean_template(store_path: str, split: str) -> np.ndarray:
+    """The mean MANO template of a split's sequences (778, 3), metres: the rest hand for grouping."""
+    g = st.open_store(store_path)
+    t = g[split]["sequences/v_template"][:]
+    if not len(t):
+        raise StoreError(f"{store_path}: split {split!r} has no sequences")
+    return t.astype(np.float64).mean(axis=0)
+
+
+def _to(batch: dict, device) -> dict:
+    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+def _dist():
+    """(rank, world, local_rank) from torchrun's environment; (0, 1, 0) otherwise."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    return int(os.environ.get("RANK", "0")), world, int(os.environ.get("LOCAL_RANK", "0"))
+
+
+def _atomic_save(obj, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """Load a checkpoint with torch's restricted unpickler (``weights_only=True``)."""
+    try:
+        return torch.load(os.fspath(path), map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise HoiError(f"{path}: checkpoint does not exist") from None
+    except Exception as err:
+        raise HoiError(f"{path}: not a hoi checkpoint ({type(err).__name__}: {' '.join(str(err).split())[:200]})") from None
+
+
+def model_from_checkpoint(ckpt: dict, path: str = "checkpoint"):
+    """Rebuild the model of a checkpoint and load its weights."""
+    for key in ("model_name", "model_config", "model", "template"):
+        if key not in ckpt:
+            raise HoiError(f"{path}: field {key!r}: missing (not a hoi training checkpoint)")
+    template = ckpt["template"]
+    model, _ = build_model(ckpt["model_name"], dict(ckpt["model_config"]), template)
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError as err:
+        raise HoiError(f"{path}: field 'model': weights do not fit the {ckpt['model_name']} config "
+                       f"({' '.join(str(err).split())[:160]})") from None
+    return model
+
+
+@torch.no_grad()
+def validate(model, loader, regressor, device, amp: bool) -> dict:
+    """Validation MPJPE (joints regressed from the predicted vertices) and MPVPE, mm."""
+    model.eval()
+    sj = sv = 0.0
+    n = 0
+    for batch in loader:
+        b = _to(batch, device)
+        with torch.autocast(device.type, enabled=amp, dtype=torch.bfloat16 if device.type == "cpu" else torch.float16):
+            pred = model(b["verts_in"], b["feat_in"], b["object_centre"].mean(dim=1)).float()
+        frames = pred.shape[0] * pred.shape[1]
+        sv += (pred - b["verts_gt"]).norm(dim=-1).mean(dim=-1).sum().item()
+        sj += (joints_from_verts(pred, regressor) - b["joints_gt"]).norm(dim=-1).mean(dim=-1).sum().item()
+        n += frames
+    model.train()
+    return {"val_mpjpe_mm": 1000 * sj / max(n, 1), "val_mpvpe_mm": 1000 * sv / max(n, 1), "val_frames": n}
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, show_progress: bool | None = None, log=print,
+          _stop_after: int | None = None) -> dict:
+    """Run (or resume) a training run; returns the last logged metrics.
+
+    ``_stop_after`` (tests) stops after that many optimiser steps in this call, as a kill would.
+    """
+    rank, world, local_rank = _dist()
+    device = _device(cfg.device)
+    if world > 1:
+        import torch.distributed as dist
+
+        if not dist.is_initialized():
+            dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        if device.type == "cuda":
+            device = torch.device("cuda", local_rank)
+            torch.cuda.set_device(device)
+    out = Path(cfg.out)
+    last = out / "last.pt"
+    resume_state = None
+    if resume:
+        if not last.exists():
+            raise HoiError(f"{last}: no checkpoint to resume from")
+        resume_state = load_checkpoint(last)
+        if not _same_run(resume_state.get("train_config", {}), cfg):
+            raise HoiError(f"{last}: field 'train_config': this run was started with other options; "
+                           "use the same options or another --out")
+    elif last.exists():
+        raise HoiError(f"{out}: a run already exists here; use --resume to continue it or another --out")
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+
+    torch.manual_seed(cfg.seed + rank)
+    train_ds = WindowDataset(cfg.store, cfg.train_split, cfg.view, cfg.anchor)
+    if not len(train_ds):
+        raise StoreError(f"{cfg.store}: split {cfg.train_split!r} has no windows")
+    val_ds = None
+    g = st.open_store(cfg.store)
+    if (cfg.val_split in g and g[cfg.val_split]["windows/start"].shape[0]
+            and (st.view_path(cfg.view) == "" or cfg.view in g[cfg.val_split])):
+        val_ds = WindowDataset(cfg.store, cfg.val_split, cfg.view, cfg.anchor)
+        if cfg.val_windows:
+            val_ds.starts = val_ds.starts[:cfg.val_windows]
+    template = torch.tensor(mean_template(cfg.store, cfg.train_split), dtype=torch.float32)
+    overrides = dict(cfg.model_overrides)
+    overrides.setdefault("feature_dim", train_ds.feature_dim)
+    overrides.setdefault("window", train_ds.length)
+    model, model_config = build_model(cfg.model, {"preset": cfg.preset, **overrides}, template)
+    model.to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    regressor = joint_regressor(cfg.store)
+
+    sampler = ChunkAwareSampler(train_ds, shuffle=True, seed=cfg.seed, num_replicas=world, rank=rank)
+    batches_per_epoch = max(1, len(sampler) // cfg.batch_size)
+    total_steps = cfg.steps if cfg.steps else (cfg.epochs or 1) * batches_per_epoch
+    step, epoch, batch_in_epoch, best = 0, 0, 0, math.inf
+    if resume_state is not None:
+        model.load_state_dict(resume_state["model"])
+        opt.load_state_dict(resume_state["optimizer"])
+        step, epoch, batch_in_epoch = resume_state["step"], resume_state["epoch"], resume_state["batch_in_epoch"]
+        best = resume_state.get("best_val", math.inf)
+        torch.set_rng_state(resume_state["rng_torch"])
+        if rank == 0:
+            log(f"resuming {out} at step {step} (epoch {epoch}, batch {batch_in_epoch})")
+            _truncate_log(out / "log.jsonl", step)
+    net = model
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    store_attrs = st.hoi_attrs(g)
+    run_info = {"train": asdict(cfg), "model_name": cfg.model, "model_config": model_config,
+                "store_params_hash": store_attrs.get("params_hash"), "mano": store_attrs.get("mano"),
+                "world_size": world, "parameters": sum(p.numel() for p in model.parameters()),
+                "hoi": store_attrs.get("created_by")}
+    if rank == 0:
+        (out / "config.json").write_text(json.dumps(st.json_safe(run_info), indent=2, sort_keys=True))
+
+    def checkpoint(path: Path, extra: dict | None = None) -> None:
+        state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step, "epoch": epoch,
+                 "batch_in_epoch": batch_in_epoch, "best_val": best, "rng_torch": torch.get_rng_state(),
+                 "model_name": cfg.model, "model_config": model_config, "template": template,
+                 "train_config": st.json_safe(asdict(cfg)), "store_params_hash": store_attrs.get("params_hash"),
+                 **(extra or {})}
+        _atomic_save(state, path)
+
+    def val_loader():
+        from torch.utils.data import DataLoader
+
+        return DataLoader(val_ds, batch_size=cfg.batch_size, shuffle=False, num_workers=0)
+
+    scale = float(model_config.get("scale", 0.1))  # loss in the network's normalised units
+    amp_dtype = torch.bfloat16 if device.type == "cpu" else torch.float16
+    scaler = torch.amp.GradScaler("cuda", enabled=cfg.amp and device.type == "cuda")
+    logf = open(out / "log.jsonl", "a") if rank == 0 else None
+    metrics: dict = {}
+    done_here = 0
+    t_log, seen = time.perf_counter(), 0
+    from torch.utils.data import DataLoader
+
+    from hoidata.progress import progress_bar
+
+    drop_last = len(sampler) >= cfg.batch_size
+    stopped = False
+    with progress_bar("train", total_steps, unit="steps", enabled=show_progress if rank == 0 else False) as advance:
+        advance(step)
+        while step < total_steps and not stopped:
+            sampler.set_epoch(epoch)
+            loader = DataLoader(train_ds, batch_size=cfg.batch_size,
+                                sampler=_Skip(sampler, batch_in_epoch * cfg.batch_size), num_workers=cfg.workers,
+                                drop_last=drop_last,
+                                multiprocessing_context="fork" if cfg.workers and sys.platform == "linux" else None)
+            for batch in loader:
+                b = _to(batch, device)
+                with torch.autocast(device.type, enabled=cfg.amp, dtype=amp_dtype):
+                    pred = net(b["verts_in"], b["feat_in"], b["object_centre"].mean(dim=1))
+                loss = (((pred.float() - b["verts_gt"]) / scale) ** 2).sum(-1).mean()
+                opt.zero_grad(set_to_none=True)
+                scaler.scale(loss).backward()
+                if cfg.grad_clip:
+                    scaler.unscale_(opt)
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+                scaler.step(opt)
+                scaler.update()
+                step += 1
+                batch_in_epoch += 1
+                done_here += 1
+                seen += pred.shape[0] * world
+                advance(1)
+                if rank == 0 and (step % cfg.log_every == 0 or step == total_steps):
+                    now = time.perf_counter()
+                    metrics = {"step": step, "epoch": epoch, "loss": float(loss.item()),
+                               "lr": opt.param_groups[0]["lr"], "windows_per_s": seen / max(now - t_log, 1e-9)}
+                    logf.write(json.dumps(metrics) + "\n")
+                    logf.flush()
+                    t_log, seen = now, 0
+                if rank == 0 and val_ds is not None and (step % cfg.val_every == 0 or step == total_steps):
+                    v = validate(model, val_loader(), regressor, device, cfg.amp)
+                    metrics = {"step": step, "epoch": epoch, **v}
+                    logf.write(json.dumps(metrics) + "\n")
+                    logf.flush()
+                    if v["val_mpjpe_mm"] < best:
+                        best = v["val_mpjpe_mm"]
+                        checkpoint(out / "best.pt")
+                stopped = _stop_after is not None and done_here >= _stop_after
+                if rank == 0 and (step % cfg.val_every == 0 or step == total_steps or stopped):
+                    checkpoint(last)
+                if step >= total_steps or stopped:
+                    break
+            else:  # the epoch ran out
+                epoch += 1
+                batch_in_epoch = 0
+    if rank == 0:
+        if val_ds is None and not (out / "best.pt").exists():
+            checkpoint(out / "best.pt")
+        logf.close()
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+    return {"step": step, "epoch": epoch, "best_val_mpjpe_mm": best, "out": str(out), **metrics}
+
+
+def _same_run(saved: dict, cfg: TrainConfig) -> bool:
+    keys = ("store", "view", "model", "preset", "model_overrides", "anchor", "batch_size", "lr", "weight_decay", "seed")
+    mine = st.json_safe(asdict(cfg))
+    return all(saved.get(k) == mine.get(k) for k in keys)
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop log lines past ``step`` (written after the checkpoint a resume starts from)."""
+    if not path.exists():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln).get("step", 0) <= step]
+    path.write_text("".join(ln + "\n" for ln in keep))
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m hstnet.train`` / torchrun entry: the same options as ``hoi train``."""
+    from cli import cli
+
+    cli.main(args=["train"] + list(sys.argv[1:] if argv is None else argv), prog_name="hstnet.train")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,211 @@
+"""HST-Net blocks against brute-force references, overfitting, and the trainer's files/resume/DDP."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from cli import cli
+from hoidata.perturb import mode_sigmas
+from hoidata.torchdata import ChunkAwareSampler, WindowDataset
+from hstnet.model import (HierarchicalTemporalEncoder, HSTNet, PointNetSpatialEncoder, ReconstructionDecoder,
+                          SpatialBlock, ball_query, farthest_point_sample, preset)
+from hstnet.train import TrainConfig, load_checkpoint, train
+from pipelines.perturb import perturb_store
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def fps_reference(x: np.ndarray, m: int) -> list[int]:
+    """Textbook farthest point sampling, one point at a time, from index 0."""
+    chosen = [0]
+    d = np.full(len(x), np.inf)
+    for _ in range(m - 1):
+        d = np.minimum(d, ((x - x[chosen[-1]]) ** 2).sum(1))
+        chosen.append(int(np.argmax(d)))
+    return chosen
+
+
+def test_fps_matches_reference():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(3, 200, 3))
+    got = farthest_point_sample(torch.tensor(x), 37).numpy()
+    for b in range(3):
+        assert got[b].tolist() == fps_reference(x[b], 37)
+
+
+def test_ball_query_matches_brute_force():
+    rng = np.random.default_rng(1)
+    x = rng.random((2, 300, 3))
+    c = x[:, :40]
+    got = ball_query(torch.tensor(x), torch.tensor(c), 0.15, 8).numpy()
+    for b in range(2):
+        for i in range(40):
+            d = np.linalg.norm(x[b] - c[b, i], axis=1)
+            inside = set(np.flatnonzero(d <= 0.15).tolist())
+            nearest = np.argsort(d, kind="stable")[:8]
+            want = [j if d[j] <= 0.15 else nearest[0] for j in nearest]
+            assert set(got[b, i].tolist()) <= inside | {int(nearest[0])}
+            np.testing.assert_allclose(np.sort(d[got[b, i]]), np.sort(d[want]), atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def template():
+    from hoidata.synth.hand_model import build_hand_arrays
+
+    return torch.tensor(build_hand_arrays()["v_template"], dtype=torch.float32)
+
+
+@pytest.mark.parametrize("name", ["paper", "tiny"])
+def test_shapes_through_every_block(name, template):
+    cfg = preset(name)
+    b, t, v = 1, cfg.window, 778
+    x = template[None, None].expand(b, t, v, 3).contiguous() + 0.001 * torch.randn(b, t, v, 3)
+    feat = 0.01 * torch.randn(b, t, v, 3)
+    net = HSTNet(cfg, template).eval()
+    xn, fn = net.normalise(x, feat, torch.zeros(b, 3))
+    r = torch.cat([fn, xn], -1)
+    with torch.no_grad():
+        blk = net.spatial.blocks[0]
+        centre, f0 = blk(xn.reshape(b * t, v, 3), r.reshape(b * t, v, 6))
+        assert centre.shape == (b * t, v // 2, 3) and f0.shape == (b * t, v // 2, cfg.spatial_dims[0])
+        s = net.spatial(xn.reshape(b * t, v, 3), r.reshape(b * t, v, 6))
+        assert s.shape == (b * t, cfg.d_model)
+        s2 = net.temporal(s.reshape(b, t, -1))
+        assert s2.shape == (b, t, cfg.d_model)
+        out = net.decoder(s2, r)
+        assert out.shape == (b, t, v, 3)
+        assert net(x, feat, torch.zeros(b, 3)).shape == (b, t, v, 3)
+    if name == "paper":
+        assert cfg.d_model == 256 and cfg.heads == 8 and cfg.ff == 1024 and cfg.layers == 4 and cfg.bin_size == 5
+        assert len(net.spatial.blocks) == 4 and cfg.decoder_dims[-1] == 16
+
+
+def test_ablation_switches(template):
+    for temporal in ("short-long", "long-only"):
+        enc = HierarchicalTemporalEncoder(preset("tiny", temporal=temporal))
+        assert enc(torch.randn(2, 30, 64)).shape == (2, 30, 64)
+    pn = PointNetSpatialEncoder(preset("tiny"), 6)
+    assert pn(torch.randn(4, 778, 3), torch.randn(4, 778, 6)).shape == (4, 64)
+    # bbox-corner features: 24 per vertex
+    net = HSTNet(preset("tiny", feature_dim=24), template)
+    assert net(torch.randn(1, 30, 778, 3) * 0.05, torch.randn(1, 30, 778, 24) * 0.05, torch.zeros(1, 3)).shape[-1] == 3
+
+
+def test_residual_net_starts_as_identity(template):
+    net = HSTNet(preset("tiny"), template).eval()
+    x = torch.randn(2, 30, 778, 3) * 0.05
+    with torch.no_grad():
+        torch.testing.assert_close(net(x, torch.randn(2, 30, 778, 3) * 0.01, torch.zeros(2, 3)), x,
+                                   atol=1e-6, rtol=0)
+
+
+@pytest.fixture(scope="module")
+def tstore(store, tmp_path_factory):
+    out = tmp_path_factory.mktemp("train") / "t.zarr"
+    shutil.copytree(store, out)
+    perturb_store(out, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0, show_progress=False)
+    return out
+
+
+def test_dataset_items_and_chunk_aware_order(tstore):
+    ds = WindowDataset(tstore, "train", "perturbed/balanced")
+    item = ds[3]
+    assert item["verts_in"].shape == (30, 778, 3) and item["feat_in"].shape == (30, 778, 3)
+    assert item["joints_gt"].shape == (30, 21, 3) and item["object_points"].shape[1] == 3
+    import zarr
+
+    g = zarr.open_group(str(tstore), mode="r")
+    s = int(g["train/windows/start"][3])
+    np.testing.assert_array_equal(item["verts_in"], g["train/perturbed/balanced/hand/verts"][s:s + 30])
+    np.testing.assert_array_equal(item["verts_gt"], g["train/hand/verts"][s:s + 30])
+    sampler = ChunkAwareSampler(ds, seed=1)
+    order = list(sampler)
+    assert sorted(order) == list(range(len(ds)))
+    chunks = [ds.chunk_of(i) for i in order]
+    assert sum(a != b for a, b in zip(chunks[:-1], chunks[1:])) == len(set(chunks)) - 1  # grouped by chunk
+    sampler.set_epoch(1)
+    assert list(sampler) != order
+    ranks = [list(ChunkAwareSampler(ds, seed=1, num_replicas=2, rank=r)) for r in (0, 1)]
+    assert len(ranks[0]) == len(ranks[1]) and set(ranks[0]) | set(ranks[1]) == set(range(len(ds)))
+
+
+def test_overfits_a_few_windows(tstore, template):
+    """Two 10-frame windows, positions predicted outright (no residual): the loss must fall >= 10x."""
+    torch.manual_seed(0)
+    ds = WindowDataset(tstore, "train", "perturbed/balanced")
+    batch = {k: torch.as_tensor(np.stack([ds[i][k][:10] for i in (0, 5)]))
+             for k in ("verts_in", "feat_in", "verts_gt", "object_centre")}
+    net = HSTNet(preset("tiny", residual=False, window=10), template)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(150):
+        pred = net(batch["verts_in"], batch["feat_in"], batch["object_centre"].mean(1))
+        loss = (((pred - batch["verts_gt"]) / 0.1) ** 2).sum(-1).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert min(losses[-10:]) < losses[0] / 10, (losses[0], losses[-10:])
+
+
+def test_tiny_run_writes_its_files_and_resumes(tstore, tmp_path):
+    run = tmp_path / "run"
+    args = ["train", str(tstore), "--view", "perturbed/balanced", "--out", str(run), "--preset", "tiny",
+            "--steps", "6", "--batch-size", "4", "--val-every", "3", "--log-every", "2", "--quiet"]
+    r = CliRunner().invoke(cli, args)
+    assert r.exit_code == 0, r.output
+    for f in ("config.json", "log.jsonl", "last.pt", "best.pt"):
+        assert (run / f).exists(), f
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["model_config"]["preset"] == "tiny" and cfg["store_params_hash"] and cfg["train"]["lr"] == 3e-4
+    lines = [json.loads(ln) for ln in (run / "log.jsonl").read_text().splitlines()]
+    assert {"step", "loss", "lr", "windows_per_s"} <= set(lines[0])
+    assert any("val_mpjpe_mm" in ln for ln in lines)
+    # without --resume an existing run is refused; with it, the step count continues
+    r = CliRunner().invoke(cli, args)
+    assert r.exit_code != 0 and "--resume" in r.output
+    args[args.index("6")] = "10"
+    r = CliRunner().invoke(cli, args + ["--resume"])
+    assert r.exit_code == 0, r.output
+    assert load_checkpoint(run / "last.pt")["step"] == 10
+    steps = [ln["step"] for ln in map(json.loads, (run / "log.jsonl").read_text().splitlines()) if "loss" in ln]
+    assert steps == sorted(steps) and steps[-1] == 10
+
+
+def test_resume_mid_run_equals_uninterrupted(tstore, tmp_path):
+    base = dict(store=str(tstore), view="perturbed/balanced", preset="tiny", steps=6, batch_size=4,
+                val_every=100, log_every=1)
+    train(TrainConfig(out=str(tmp_path / "a"), **base), show_progress=False, log=lambda *_: None)
+    train(TrainConfig(out=str(tmp_path / "b"), **base), show_progress=False, log=lambda *_: None, _stop_after=4)
+    assert load_checkpoint(tmp_path / "b" / "last.pt")["step"] == 4
+    train(TrainConfig(out=str(tmp_path / "b"), **base), resume=True, show_progress=False, log=lambda *_: None)
+    a, b = load_checkpoint(tmp_path / "a" / "last.pt"), load_checkpoint(tmp_path / "b" / "last.pt")
+    assert a["step"] == b["step"] == 6
+    for k in a["model"]:
+        torch.testing.assert_close(a["model"][k], b["model"][k], atol=1e-6, rtol=1e-5)
+    assert torch.equal(a["rng_torch"], b["rng_torch"])
+
+
+@pytest.mark.slow
+def test_ddp_two_processes_on_cpu(tstore, tmp_path):
+    run = tmp_path / "ddp"
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+           "--master_port", str(29500 + os.getpid() % 1000), "-m", "hstnet.train", str(tstore), "--view",
+           "perturbed/balanced", "--out", str(run), "--preset", "tiny", "--steps", "3", "--batch-size", "2",
+           "--val-every", "3", "--device", "cpu", "--quiet"]
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["world_size"] == 2
+    assert load_checkpoint(run / "last.pt")["step"] == 3
