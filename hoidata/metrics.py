@@ -726,7 +726,7 @@ def _counts_per_frame(hand_verts: np.ndarray, hand_faces: np.ndarray, centres_pe
 
 
 def intersection_volumes(hand_verts: np.ndarray, hand_faces: np.ndarray, centres,
-                         pitch: float = 0.002, method: str = "auto", chunk: int = 64) -> np.ndarray:
+                         pitch: float = 0.002, method: str = "auto", chunk: int = 32) -> np.ndarray:
     """Intersection volumes of N frames with one object's cached voxel centres, cm^3 ``(N,)``.
 
     Parameters

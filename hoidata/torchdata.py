@@ -25,31 +25,34 @@ from .features import ANCHORS
 
 
 class _ChunkCache:
-    """Decoded chunks of zarr arrays, least recently used evicted."""
+    """Decoded chunks of zarr arrays: an LRU of ``size`` chunks for each array key."""
 
     def __init__(self, size: int):
         self.size = max(2, int(size))
-        self._data: OrderedDict = OrderedDict()
+        self._data: dict[str, OrderedDict] = {}
 
     def get(self, arr, key: str, c: int, chunk: int) -> np.ndarray:
-        k = (key, c)
-        hit = self._data.get(k)
+        lru = self._data.setdefault(key, OrderedDict())
+        hit = lru.get(c)
         if hit is not None:
-            self._data.move_to_end(k)
+            lru.move_to_end(c)
             return hit
         block = arr[c * chunk:(c + 1) * chunk]
-        self._data[k] = block
-        while len(self._data) > self.size:
-            self._data.popitem(last=False)
+        lru[c] = block
+        while len(lru) > self.size:
+            lru.popitem(last=False)
         return block
 
     def window(self, arr, key: str, start: int, length: int, chunk: int) -> np.ndarray:
         c0, c1 = start // chunk, (start + length - 1) // chunk
         if c0 == c1:
             return self.get(arr, key, c0, chunk)[start - c0 * chunk:start - c0 * chunk + length]
-        parts = [self.get(arr, key, c, chunk) for c in range(c0, c1 + 1)]
-        block = np.concatenate(parts, axis=0)
-        return block[start - c0 * chunk:start - c0 * chunk + length]
+        parts = []
+        for c in range(c0, c1 + 1):  # slice each chunk first: copy only the window's frames
+            lo = max(start, c * chunk) - c * chunk
+            hi = min(start + length, (c + 1) * chunk) - c * chunk
+            parts.append(self.get(arr, key, c, chunk)[lo:hi])
+        return np.concatenate(parts, axis=0)
 
 
 class WindowDataset:
@@ -117,7 +120,7 @@ class WindowDataset:
             points = self._group["objects/points"][:]
             self._points = points
             self._centroids = points.astype(np.float64).mean(axis=1)
-            self._cache = _ChunkCache(self.cache_chunks * 2)
+            self._cache = _ChunkCache(self.cache_chunks)
             self._pid = os.getpid()
         return self._arrays
 

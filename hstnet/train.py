@@ -282,6 +282,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, show_progress: bool | None 
             loader = DataLoader(train_ds, batch_size=cfg.batch_size,
                                 sampler=_Skip(sampler, batch_in_epoch * cfg.batch_size), num_workers=cfg.workers,
                                 drop_last=drop_last,
+                                # its own generator: creating a loader must not draw from the global RNG,
+                                # or a resumed run's RNG state would drift from an uninterrupted one's
+                                generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch),
                                 multiprocessing_context="fork" if cfg.workers and sys.platform == "linux" else None)
             for batch in loader:
                 b = _to(batch, device)

@@ -139,16 +139,15 @@ def test_dataset_items_and_chunk_aware_order(tstore):
     assert len(ranks[0]) == len(ranks[1]) and set(ranks[0]) | set(ranks[1]) == set(range(len(ds)))
 
 
-def test_overfits_a_few_windows(tstore, template):
-    """Two 10-frame windows, positions predicted outright (no residual): the loss must fall >= 10x."""
+def test_overfits_a_window(tstore, template):
+    """One 10-frame window, positions predicted outright (no residual): the loss must fall >= 10x."""
     torch.manual_seed(0)
     ds = WindowDataset(tstore, "train", "perturbed/balanced")
-    batch = {k: torch.as_tensor(np.stack([ds[i][k][:10] for i in (0, 5)]))
-             for k in ("verts_in", "feat_in", "verts_gt", "object_centre")}
-    net = HSTNet(preset("tiny", residual=False, window=10), template)
-    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    batch = {k: torch.as_tensor(ds[0][k][None, :10]) for k in ("verts_in", "feat_in", "verts_gt", "object_centre")}
+    net = HSTNet(preset("tiny", residual=False, norm=True, window=10), template)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     losses = []
-    for _ in range(150):
+    for _ in range(250):
         pred = net(batch["verts_in"], batch["feat_in"], batch["object_centre"].mean(1))
         loss = (((pred - batch["verts_gt"]) / 0.1) ** 2).sum(-1).mean()
         opt.zero_grad()

@@ -740,7 +740,7 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     of = kits[other].frame(f"{spec.sbj}", subj[other])
     R_idle = _hand_rotation(of, np.array([0.0, 0.0, -1.0]), np.array([sgn * 0.3, 1.0, 0.0]))
     # resting on the other side, clear of the object (its size counted) and above the table
-    lateral = 0.30 + radius_o + rng.uniform(0.0, 0.08)
+    lateral = 0.30 + radius_o + rng.uniform(0.0, 0.08) + (0.15 if spec.intent in ("pass", "offhand") else 0.0)
     P_idle = np.array([t0[0] - sgn * lateral, rng.uniform(-0.42, -0.36), 0.0]) - R_idle @ of.palm_centre
     idle_low = float((of.verts[of.index(0.15)] @ R_idle.T)[:, 2].min())
     P_idle[2] = table_z + 0.035 - idle_low
