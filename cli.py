@@ -412,6 +412,47 @@ def train_cmd(store, view, out, model_name, preset, config_file, spatial, tempor
     click.echo(f"run {res['out']}: step {res['step']}, best val MPJPE {res['best_val_mpjpe_mm']:.2f} mm")
 
 
+@cli.command("refine")
+@click.argument("store", type=click.Path())
+@click.option("--checkpoint", required=True, type=click.Path(), help="A run's best.pt or last.pt.")
+@click.option("--view", default="perturbed/balanced", show_default=True, help="Input view to refine.")
+@click.option("--split", default="test", show_default=True)
+@click.option("--name", default="hstnet", show_default=True, help="Output view predictions/NAME (and NAME-coarse).")
+@click.option("--post-opt/--no-post-opt", default=True, show_default=True,
+              help="Fit MANO to the coarse vertices per clip (shape shared, smoothness terms).")
+@click.option("--iterations", default=200, show_default=True, type=click.IntRange(1, 100000),
+              help="Post-optimisation: most Adam iterations per clip (stops earlier when the loss stalls).")
+@click.option("--w-accel", default=1.0, show_default=True, type=float, help="Post-optimisation joint-acceleration weight.")
+@click.option("--w-pose-vel", default=10.0, show_default=True, type=float, help="Post-optimisation pose-velocity weight.")
+@click.option("--stride", default=15, show_default=True, type=click.IntRange(1, 1000), help="Window stride, frames.")
+@click.option("--batch-size", default=16, show_default=True, type=click.IntRange(1, 4096))
+@click.option("--device", default="cpu", show_default=True, type=click.Choice(["cpu", "cuda"]))
+@click.option("--mano", default=None, type=click.Path(), help="MANO model (default: as recorded in the store).")
+@click.option("--overwrite", is_flag=True, help="Replace existing prediction views of that name.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def refine_cmd(store, checkpoint, view, split, name, post_opt, iterations, w_accel, w_pose_vel, stride, batch_size,
+               device, mano, overwrite, quiet):
+    """Refine VIEW of SPLIT with a trained model: overlapping windows over every clip
+    (blended, clip ends covered), then MANO post-optimisation.
+
+    \b
+    Example:
+      hoi refine data/grab.zarr --checkpoint runs/tiny/best.pt --view perturbed/balanced --name tiny
+      hoi eval data/grab.zarr --pred perturbed/balanced --pred predictions/tiny-coarse --pred predictions/tiny
+    """
+    from hstnet.postopt import PostOptConfig
+    from pipelines.refine import refine_store
+
+    res = refine_store(store, checkpoint=checkpoint, view=view, split=split, name=name, post_opt=post_opt,
+                       postopt=PostOptConfig(iterations=iterations, w_accel=w_accel, w_pose_vel=w_pose_vel),
+                       stride=stride, batch_size=batch_size, device=device, mano=mano, overwrite=overwrite,
+                       show_progress=False if quiet else None)
+    click.echo(f"wrote {res['view']}" + (f" and {res['coarse_view']}" if post_opt else "") + f" ({res['frames']} frames)")
+    click.echo(f"  network {res['network_s_per_30_frames'] * 1000:.0f} ms per 30-frame window"
+               + (f"; post-optimisation {res['post_opt_s_per_30_frames'] * 1000:.0f} ms per 30 frames, "
+                  f"{res['post_opt_iterations_mean']:.0f} iterations per clip on average" if post_opt else ""))
+
+
 # --------------------------------------------------------------------------- inspect / validate
 
 

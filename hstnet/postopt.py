@@ -1,0 +1,106 @@
+"""Post-optimisation (paper, "Post Optimization"): fit MANO to the coarse vertices of a clip.
+
+One shape ``beta`` shared by the clip, per-frame pose, orientation and translation,
+initialised from the view's parameters, minimising
+
+    L = w_data * mean ||MANO(beta, theta_t) - H'_t||^2            (consistency, mm^2)
+      + w_accel * mean ||J_{t+1} - 2 J_t + J_{t-1}||^2            (joint acceleration, mm^2)
+      + w_pose_vel * mean ||theta_{t+1} - theta_t||^2             (pose velocity)
+      + w_beta * ||beta||^2
+
+batched over all frames of the clip with Adam, stopping when the loss has not improved
+by ``tol`` (relative) over ``patience`` iterations or after ``iterations``. Mirrored
+(left-hand) clips run MANO_LEFT and mirror its output, like the clean view.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from hoidata.mano import ManoLayer
+
+
+@dataclass
+class PostOptConfig:
+    iterations: int = 200
+    lr: float = 0.01
+    w_data: float = 1.0
+    w_accel: float = 1.0
+    w_pose_vel: float = 10.0
+    w_beta: float = 0.01
+    tol: float = 1e-4
+    patience: int = 10
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+_MIRROR = torch.tensor([-1.0, 1.0, 1.0])
+
+
+def fit_clip(layer: ManoLayer, coarse: np.ndarray, init: dict[str, np.ndarray], *, is_left: bool,
+             v_template: np.ndarray | None = None, betas: np.ndarray | None = None,
+             cfg: PostOptConfig | None = None) -> dict:
+    """Fit MANO to ``coarse (L, 778, 3)`` metres (right-hand convention) for one clip.
+
+    ``init`` holds ``global_orient (L,3)``, ``hand_pose (L,D)``, ``transl (L,3)`` in the
+    source convention (left-hand parameters for a left clip). Returns ``verts (L,778,3)``,
+    ``joints (L,21,3)`` float32 metres (right-hand convention), the fitted ``params`` and
+    ``info`` (iterations, final loss terms, seconds).
+    """
+    cfg = cfg or PostOptConfig()
+    t0 = time.perf_counter()
+    target = torch.as_tensor(np.asarray(coarse, np.float32))
+    go = torch.tensor(np.asarray(init["global_orient"], np.float32), requires_grad=True)
+    hp = torch.tensor(np.asarray(init["hand_pose"], np.float32), requires_grad=True)
+    tr = torch.tensor(np.asarray(init["transl"], np.float32), requires_grad=True)
+    beta = torch.tensor(np.zeros(10, np.float32) if betas is None else np.asarray(betas, np.float32),
+                        requires_grad=True)
+    tmpl = None if v_template is None else torch.as_tensor(np.asarray(v_template, np.float32))
+    mirror = _MIRROR if is_left else None
+    opt = torch.optim.Adam([go, hp, tr, beta], lr=cfg.lr)
+
+    def forward():
+        v, j = layer.forward_torch(go, hp, tr, beta[None].expand(len(go), -1), tmpl)
+        if mirror is not None:
+            v, j = v * mirror, j * mirror
+        return v, j
+
+    def terms(v, j):
+        data = ((v - target) * 1000).pow(2).sum(-1).mean()
+        acc = ((j[2:] - 2 * j[1:-1] + j[:-2]) * 1000).pow(2).sum(-1).mean() if len(j) > 2 else v.new_zeros(())
+        pvel = ((hp[1:] - hp[:-1]).pow(2).sum(-1).mean() + (go[1:] - go[:-1]).pow(2).sum(-1).mean()
+                if len(hp) > 1 else v.new_zeros(()))
+        return data, acc, pvel
+
+    best, since, it = float("inf"), 0, 0
+    history = []
+    for it in range(1, cfg.iterations + 1):
+        v, j = forward()
+        data, acc, pvel = terms(v, j)
+        loss = cfg.w_data * data + cfg.w_accel * acc + cfg.w_pose_vel * pvel + cfg.w_beta * beta.pow(2).sum()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        val = float(loss.item())
+        history.append(val)
+        if val < best * (1 - cfg.tol):
+            best, since = val, 0
+        else:
+            since += 1
+            if since >= cfg.patience:
+                break
+    with torch.no_grad():
+        v, j = forward()
+        data, acc, pvel = terms(v, j)
+    return {
+        "verts": v.detach().numpy().astype(np.float32), "joints": j.detach().numpy().astype(np.float32),
+        "params": {"global_orient": go.detach().numpy(), "hand_pose": hp.detach().numpy(),
+                   "transl": tr.detach().numpy(), "betas": beta.detach().numpy()},
+        "info": {"iterations": it, "data_mm2": float(data), "accel_mm2": float(acc), "pose_vel": float(pvel),
+                 "seconds": time.perf_counter() - t0, "frames": int(len(go))},
+    }

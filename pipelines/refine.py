@@ -1,0 +1,128 @@
+"""`hoi refine`: a trained refiner over every clip of a split, then MANO post-optimisation.
+
+Writes ``predictions/<name>`` (post-optimised MANO hands, with their parameters) and
+``predictions/<name>-coarse`` (the network's blended output; joints regressed from its
+vertices). With ``post_opt=False`` only the coarse view is written, as ``<name>``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import torch
+
+from hoidata import __version__
+from hoidata import store as st
+from hoidata.errors import StoreError
+from hoidata.features import ANCHORS
+from hoidata.mano import TIP_VERTEX_IDS, ManoLayer, load_mano, resolve_mano
+from hoidata.progress import progress_bar
+from hoidata.safe_pickle import sha256_file
+from hstnet.postopt import PostOptConfig, fit_clip
+from hstnet.refine import refine_clip
+from hstnet.train import load_checkpoint, model_from_checkpoint
+
+from .baseline import PREDICTION_SPECS, begin_view, end_view
+from .perturb import layer_config
+
+
+def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view: str, split: str = "test",
+                 name: str = "hstnet", post_opt: bool = True, postopt: PostOptConfig | None = None,
+                 stride: int = 15, batch_size: int = 16, device: str = "cpu", mano: str | None = None,
+                 overwrite: bool = False, show_progress: bool | None = None) -> dict:
+    """Refine ``view`` of ``split`` with the model in ``checkpoint``; returns a summary with timings."""
+    p = os.fspath(path)
+    group = st.open_store(p, mode="r+")
+    if split not in group:
+        raise StoreError(f"{p}: split {split!r}: not in this store")
+    sg = group[split]
+    src = st.open_view(sg, view, p)
+    ckpt = load_checkpoint(checkpoint)
+    model = model_from_checkpoint(ckpt, os.fspath(checkpoint)).to(device).eval()
+    anchor = (ckpt.get("train_config") or {}).get("anchor", "closest-vertex")
+    feat_name = ANCHORS[anchor]
+    if feat_name not in src:
+        raise StoreError(f"{p}: view {view!r}: has no {feat_name}, which the checkpoint reads "
+                         f"(run hoi features --view {view} --anchor {anchor})")
+    window = int(ckpt["model_config"].get("window", 30))
+    postopt = postopt or PostOptConfig()
+    ck_hash = sha256_file(checkpoint)
+    out_name = f"predictions/{name}"
+    coarse_name = f"{out_name}-coarse" if post_opt else out_name
+    attrs = {"kind": "prediction", "made_by": f"hoi {__version__} refine", "checkpoint": os.fspath(checkpoint),
+             "checkpoint_sha256": ck_hash, "input_view": view, "stride": stride, "window": window,
+             "model": ckpt["model_name"], "model_config": ckpt["model_config"]}
+    coarse_w = begin_view(sg, coarse_name, {**attrs, "stage": "coarse (network output, blended windows)"},
+                          overwrite, p)
+    specs = dict(PREDICTION_SPECS)
+    layers: dict[str, ManoLayer] = {}
+    if post_opt:
+        pose_dim = sg["hand/params/hand_pose"].shape[1]
+        fs = st.frame_specs(pose_dim)
+        specs.update({k: fs[k] for k in ("hand/params/global_orient", "hand/params/hand_pose", "hand/params/transl")})
+        fine_w = begin_view(sg, out_name, {**attrs, "stage": "post-optimised MANO fit",
+                                           "post_opt": postopt.to_dict()}, overwrite, p, specs=specs)
+        use_pca, comps, flat = layer_config(sg)
+        for side, mp in resolve_mano(group, mano, p).items():
+            layers[side] = ManoLayer(load_mano(mp, side), use_pca=use_pca, num_pca_comps=comps, flat_hand_mean=flat)
+    regressor = torch.tensor(np.asarray(load_mano(resolve_mano(group, mano, p).get("right"), "right")
+                                        .arrays["J_regressor"].todense()), dtype=torch.float32).numpy()
+    centroids = group["objects/points"][:].astype(np.float64).mean(axis=1)
+    has_params = "hand/params/hand_pose" in src
+    cs, cl = sg["clips/start"][:], sg["clips/length"][:]
+    t_net = t_fit = 0.0
+    iters = []
+    with progress_bar(f"refine {split}", int(cl.sum()), unit="frames", enabled=show_progress) as advance:
+        for a, n in zip(cs, cl):
+            sl = slice(int(a), int(a + n))
+            verts_in = src["hand/verts"][sl]
+            R = sg["object/rotation"][sl].astype(np.float64)
+            t = sg["object/translation"][sl].astype(np.float64)
+            o = int(sg["frame/object"][int(a)])
+            centres = (np.einsum("i,nij->nj", centroids[o], R) + t).astype(np.float32)
+            t0 = time.perf_counter()
+            coarse = refine_clip(model, verts_in, src[feat_name][sl], centres, window, stride, batch_size, device)
+            t_net += time.perf_counter() - t0
+            cj = np.concatenate([np.einsum("jv,nvc->njc", regressor, coarse), coarse[:, list(TIP_VERTEX_IDS)]], 1)
+            coarse_w.append({"hand/verts": coarse, "hand/joints": cj.astype(np.float32)})
+            coarse_w.flush()
+            if post_opt:
+                left = bool(sg["frame/is_left"][int(a)])
+                row = int(sg["frame/sequence"][int(a)])
+                if has_params:
+                    init = {k: src[f"hand/params/{k}"][sl] for k in ("global_orient", "hand_pose", "transl")}
+                else:  # no parameters in the input view: start flat, translated onto the coarse hand
+                    init = _flat_init(layers["left" if left else "right"], coarse, left,
+                                      sg["sequences/v_template"][row])
+                t0 = time.perf_counter()
+                fit = fit_clip(layers["left" if left else "right"], coarse, init, is_left=left,
+                               v_template=sg["sequences/v_template"][row], betas=sg["sequences/betas"][row],
+                               cfg=postopt)
+                t_fit += time.perf_counter() - t0
+                iters.append(fit["info"]["iterations"])
+                fine_w.append({"hand/verts": fit["verts"], "hand/joints": fit["joints"],
+                               **{f"hand/params/{k}": fit["params"][k] for k in ("global_orient", "hand_pose",
+                                                                                  "transl")}})
+                fine_w.flush()
+            advance(int(n))
+    end_view(sg, coarse_name, coarse_w)
+    frames = int(cl.sum())
+    per_window = 30.0 / max(frames, 1)
+    timing = {"network_s_per_30_frames": t_net * per_window, "post_opt_s_per_30_frames": t_fit * per_window,
+              "post_opt_iterations_mean": float(np.mean(iters)) if iters else 0.0}
+    if post_opt:
+        sg[out_name].attrs.update(st.json_safe(timing))
+        end_view(sg, out_name, fine_w)
+    sg[coarse_name].attrs.update(st.json_safe({"network_s_per_30_frames": timing["network_s_per_30_frames"]}))
+    st.consolidate(p)
+    return {"store": p, "view": out_name, "coarse_view": coarse_name, "frames": frames, **timing}
+
+
+def _flat_init(layer: ManoLayer, coarse: np.ndarray, is_left: bool, template: np.ndarray) -> dict:
+    n = len(coarse)
+    target = coarse * ([-1, 1, 1] if is_left else [1, 1, 1])
+    zero_v, _ = layer(np.zeros((1, 3)), np.zeros((1, layer.pose_dim)), np.zeros((1, 3)), v_template=template)
+    transl = target.mean(axis=1) - zero_v[0].mean(axis=0)
+    return {"global_orient": np.zeros((n, 3)), "hand_pose": np.zeros((n, layer.pose_dim)), "transl": transl}
