@@ -61,6 +61,9 @@ def cli(ctx: click.Context, debug: bool) -> None:
       hoi perturb STORE --mode M      a perturbed view (noise on MANO parameters)
       hoi baseline STORE ...          temporal smoothing baselines -> predictions/NAME
       hoi eval STORE --pred VIEW      MPJPE, MPVPE, IV, C-IoU, PD, acceleration vs the clean view
+      hoi train STORE --out RUN       train HST-Net (or a registered model) on a perturbed view
+      hoi refine STORE --checkpoint   refine a view with a trained model + MANO post-optimisation
+      hoi report STORE --table 1      the paper's tables on this store
       hoi inspect STORE / validate    what a store holds / check it against the contract
 
     Stores are in metres; reports in mm, cm^3 and %. Run `hoi COMMAND --help` for details.
@@ -451,6 +454,41 @@ def refine_cmd(store, checkpoint, view, split, name, post_opt, iterations, w_acc
     click.echo(f"  network {res['network_s_per_30_frames'] * 1000:.0f} ms per 30-frame window"
                + (f"; post-optimisation {res['post_opt_s_per_30_frames'] * 1000:.0f} ms per 30 frames, "
                   f"{res['post_opt_iterations_mean']:.0f} iterations per clip on average" if post_opt else ""))
+
+
+@cli.command("report")
+@click.argument("store", type=click.Path())
+@click.option("--table", default=1, show_default=True, type=click.Choice(["1", "3", "4", "5"]),
+              help="1: five GRAB tasks with baselines; 3/4: balanced, one row per checkpoint (4 adds "
+                   "w/o post-optimization); 5: balanced on a store prepared with --max-distance 0.30.")
+@click.option("--checkpoint", "checkpoints", multiple=True, type=click.Path(exists=True),
+              help="A trained model (repeatable; trained on balanced, as the paper).")
+@click.option("--split", default="test", show_default=True)
+@click.option("--seed", default=0, show_default=True, type=int, help="Perturbation and sampling seed.")
+@click.option("--frames-sample", default=None, type=click.IntRange(1, None), help="Seeded sample for IV/C-IoU/PD.")
+@click.option("--iterations", default=200, show_default=True, type=click.IntRange(1, 100000),
+              help="Post-optimisation iterations per clip.")
+@click.option("--smoke", is_flag=True, help="Label the table as a smoke run (tiny model, tiny data).")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations, smoke, as_json):
+    """Regenerate the layout of the paper's Table 1, 3, 4 or 5 on STORE, creating the seeded
+    perturbed views, baselines and refined predictions it needs.
+
+    \b
+    Example:
+      hoi report data/grab.zarr --table 1 --checkpoint runs/small/best.pt
+    """
+    from pipelines.report import report
+
+    res = report(store, table=int(table), checkpoints=list(checkpoints), split=split, seed=seed,
+                 frames_sample=frames_sample, post_opt_iterations=iterations, smoke=smoke,
+                 log=lambda m: click.echo(m, err=True))
+    if as_json:
+        click.echo(json.dumps([{"title": t["title"], "rows": {t["labels"].get(v, v): m for v, m in
+                                                               t["result"]["views"].items()}} for t in res["tasks"]],
+                              indent=2))
+    else:
+        click.echo(res["text"])
 
 
 # --------------------------------------------------------------------------- inspect / validate

@@ -17,5 +17,13 @@ echo "== 5. perturb (balanced: 0.01 m, 0.05 rad, 0.3 PCA), a smoothing baseline,
 $HOI perturb "$OUT/grab.zarr" --mode balanced --seed 0 --workers 2 --overwrite
 $HOI baseline "$OUT/grab.zarr" --view perturbed/balanced --method gaussian --sigma 2 --name gaussian --overwrite
 $HOI eval "$OUT/grab.zarr" --split test --pred perturbed/balanced --pred predictions/gaussian
+echo "== 6. train HST-Net (tiny preset, a short CPU smoke run) -> $OUT/runs/tiny"
+rm -rf "$OUT/runs/tiny"
+$HOI train "$OUT/grab.zarr" --view perturbed/balanced --out "$OUT/runs/tiny" --preset tiny --steps 30 \
+    --batch-size 8 --val-every 15 --quiet
+echo "== 7. refine the test split and regenerate Table 1 (smoke run: tiny model, tiny synthetic data)"
+$HOI refine "$OUT/grab.zarr" --checkpoint "$OUT/runs/tiny/best.pt" --view perturbed/balanced --name tiny \
+    --iterations 60 --overwrite --quiet
+$HOI report "$OUT/grab.zarr" --table 1 --checkpoint "$OUT/runs/tiny/best.pt" --iterations 60 --smoke
 echo
-echo "demo output: $OUT/ (grab-synth/ = source files, grab.zarr = the store)"
+echo "demo output: $OUT/ (grab-synth/ = source files, grab.zarr = the store, runs/tiny = the training run)"

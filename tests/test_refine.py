@@ -1,0 +1,136 @@
+"""`hoi refine`: window cover and blending, post-optimisation, and a valid prediction view."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+import torch
+import zarr
+from click.testing import CliRunner
+
+from cli import cli
+from hoidata.mano import ManoLayer, load_mano
+from hoidata.perturb import mode_sigmas
+from hoidata.validate import validate_store
+from hstnet.postopt import PostOptConfig, fit_clip
+from hstnet.refine import blend, clip_window_starts, refine_clip
+from pipelines.perturb import perturb_store
+
+
+def test_windows_cover_every_clip_frame():
+    for length in (30, 31, 44, 45, 46, 100):
+        s = clip_window_starts(length, 30, 15)
+        assert s[0] == 0 and s[-1] == length - 30 and np.all(np.diff(s) > 0)
+        covered = np.zeros(length, bool)
+        for a in s:
+            covered[a:a + 30] = True
+        assert covered.all()
+    with pytest.raises(ValueError):
+        clip_window_starts(29, 30, 15)
+
+
+def test_blending_is_exact_on_a_constant():
+    starts = clip_window_starts(77, 30, 15)
+    preds = np.full((len(starts), 30, 778, 3), 0.123, np.float32)
+    np.testing.assert_array_equal(blend(preds, starts, 77), np.full((77, 778, 3), 0.123, np.float32))
+
+    class Constant(torch.nn.Module):
+        def forward(self, v, f, c):
+            return torch.full_like(v, -0.5)
+
+    out = refine_clip(Constant(), np.random.rand(77, 778, 3).astype(np.float32),
+                      np.random.rand(77, 778, 3).astype(np.float32), np.zeros((77, 3), np.float32), 30, 15, 4)
+    np.testing.assert_array_equal(out, -0.5)
+    # a linear ramp in time is also reproduced exactly (weights are normalised per frame)
+    ramp = np.arange(77, dtype=np.float64)[:, None, None] * np.ones((1, 778, 3))
+    preds = np.stack([ramp[a:a + 30] for a in starts])
+    np.testing.assert_allclose(blend(preds, starts, 77), ramp)
+
+
+def _accel(j):
+    return np.linalg.norm(j[2:] - 2 * j[1:-1] + j[:-2], axis=-1).mean() * 1000
+
+
+def test_post_optimisation_removes_jitter_and_stays_close(store):
+    g = zarr.open_group(str(store), mode="r")
+    sg = g["test"]
+    a = int(sg["clips/start"][0])
+    n = 40
+    sl = slice(a, a + n)
+    left = bool(sg["frame/is_left"][a])
+    row = int(sg["frame/sequence"][a])
+    clean = sg["hand/verts"][sl]
+    rng = np.random.default_rng(0)
+    coarse = (clean + rng.normal(scale=0.004, size=(n, 1, 3)) + rng.normal(scale=0.001, size=clean.shape)).astype(np.float32)
+    init = {k: sg[f"hand/params/{k}"][sl] for k in ("global_orient", "hand_pose", "transl")}
+    init["transl"] = init["transl"] + rng.normal(scale=0.004, size=(n, 3))
+    layer = ManoLayer(load_mano(g.attrs["hoi"]["mano_paths"]["left" if left else "right"], "left" if left else "right"))
+    fit = fit_clip(layer, coarse, init, is_left=left, v_template=sg["sequences/v_template"][row],
+                   cfg=PostOptConfig(iterations=80))
+    assert fit["verts"].shape == (n, 778, 3) and fit["joints"].shape == (n, 21, 3)
+    assert fit["info"]["iterations"] <= 80
+    coarse_j = sg["hand/joints"][sl] + (coarse - clean)[:, :21]  # same per-frame noise on joints
+    assert _accel(fit["joints"]) < 0.5 * _accel(coarse_j), (_accel(fit["joints"]), _accel(coarse_j))
+    # stated distance: the fit stays within 6 mm (mean per vertex) of the coarse input
+    assert np.linalg.norm(fit["verts"] - coarse, axis=-1).mean() < 0.006
+    assert np.linalg.norm(fit["verts"] - clean, axis=-1).mean() < np.linalg.norm(coarse - clean, axis=-1).mean()
+
+
+@pytest.fixture(scope="module")
+def refined(store, tmp_path_factory):
+    d = tmp_path_factory.mktemp("refine")
+    out = d / "r.zarr"
+    shutil.copytree(store, out)
+    perturb_store(out, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0, show_progress=False)
+    run = d / "run"
+    r = CliRunner().invoke(cli, ["train", str(out), "--view", "perturbed/balanced", "--out", str(run), "--preset",
+                                 "tiny", "--steps", "2", "--batch-size", "4", "--quiet"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(cli, ["refine", str(out), "--checkpoint", str(run / "best.pt"), "--view",
+                                 "perturbed/balanced", "--split", "test", "--name", "tiny", "--iterations", "15",
+                                 "--quiet"])
+    assert r.exit_code == 0, r.output
+    assert "ms per 30-frame window" in r.output
+    return out, run
+
+
+def test_refine_writes_valid_views(refined):
+    out, run = refined
+    assert validate_store(out) == []
+    g = zarr.open_group(str(out), mode="r")
+    for v in ("predictions/tiny", "predictions/tiny-coarse"):
+        vg = g["test"][v]
+        assert vg.attrs["complete"] and vg.attrs["input_view"] == "perturbed/balanced"
+        assert len(vg.attrs["checkpoint_sha256"]) == 64
+        assert vg["hand/verts"].shape == g["test/hand/verts"].shape
+        assert np.isfinite(vg["hand/verts"][:]).all()
+    assert g["test/predictions/tiny"].attrs["post_opt"]["iterations"] == 15
+    assert g["test/predictions/tiny"].attrs["post_opt_s_per_30_frames"] > 0
+
+
+def test_refine_refuses_to_replace_and_bad_checkpoint(refined, tmp_path):
+    out, run = refined
+    r = CliRunner().invoke(cli, ["refine", str(out), "--checkpoint", str(run / "best.pt"), "--name", "tiny"])
+    assert r.exit_code != 0 and "--overwrite" in r.output
+    bad = tmp_path / "bad.pt"
+    torch.save({"something": torch.zeros(3)}, bad)
+    r = CliRunner().invoke(cli, ["refine", str(out), "--checkpoint", str(bad), "--name", "x"])
+    assert r.exit_code != 0 and "bad.pt" in r.output and "model_name" in r.output and "Traceback" not in r.output
+
+
+def test_report_table_4_rows(refined):
+    out, run = refined
+    r = CliRunner().invoke(cli, ["report", str(out), "--table", "4", "--checkpoint", str(run / "best.pt"),
+                                 "--iterations", "5", "--smoke", "--json"])
+    assert r.exit_code == 0, r.output
+    import json
+
+    tables = json.loads(r.output[r.output.index("["):])
+    assert [t["title"] for t in tables] == ["GRAB-B (0.01 & 0.3)"]
+    rows = tables[0]["rows"]
+    assert set(rows) == {"Perturbation", "HST-Net [tiny]", "HST-Net [tiny] w/o post-optimization"}
+    assert all({"mpjpe_mm", "mpvpe_mm", "iv_cm3", "ciou_pct"} <= set(m) for m in rows.values())
+    g = zarr.open_group(str(out), mode="r")
+    assert g["test/perturbed/b-0.01-0.3"].attrs["sigmas"] == {"trans": 0.01, "rot": 0.05, "pose": 0.3}
