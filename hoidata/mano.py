@@ -340,7 +340,7 @@ class ManoLayer:
         if betas is None:
             be = np.zeros((n, 10), np.float32)
         else:
-            be = np.broadcast_to(np.asarray(betas, dtype=np.float32).reshape(-1, 10), (n, 10))
+            be = np.array(np.broadcast_to(np.asarray(betas, dtype=np.float32).reshape(-1, 10), (n, 10)))
         tmpl = None
         if v_template is not None:
             tmpl = torch.as_tensor(np.asarray(v_template, dtype=np.float32).reshape(N_VERTS, 3), device=self.device)
