@@ -32,6 +32,8 @@ def mark_synthetic(out: str | os.PathLike, summary: dict) -> None:
     from .prepare import SYNTHETIC_MARKER
 
     with open(os.path.join(os.fspath(out), SYNTHETIC_MARKER), "w") as fh:
+        # no paths: the same seed must write the same bytes wherever the root is
         json.dump({"generator": "hoi synth grab", "summary": {k: v for k, v in summary.items()
-                                                               if isinstance(v, (int, float, str))}}, fh,
+                                                               if isinstance(v, (int, float, str))
+                                                               and k not in ("root", "mano_dir")}}, fh,
                   indent=2, sort_keys=True)
