@@ -103,7 +103,8 @@ def peak_rss_prepare(root: Path, subjects: list[str]) -> float:
         "d = tempfile.mkdtemp()\n"
         "prepare_grab(%r, %r, d + '/s.zarr', params=PrepareParams(subjects=tuple(%r)), workers=0,"
         " show_progress=False, log=lambda *a: None)\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)\n"
+        # VmHWM, not ru_maxrss: Linux carries ru_maxrss over from the forking parent across exec
+        "print([int(l.split()[1]) for l in open('/proc/self/status') if l.startswith('VmHWM')][0] / 1024)\n"
     ) % (str(ROOT), str(root), str(root / "mano"), subjects)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return float(out.stdout.strip().splitlines()[-1])

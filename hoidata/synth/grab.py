@@ -34,13 +34,34 @@ Geometry and conventions (GRAB's):
   ``contact.body`` marks a fixed block of body vertex ids per label present in that frame
   (shape, dtype and ids only; the body is not simulated).
 
-Motion of one sequence (deterministic per seed, vectorised over frames): one active hand
-(the left in every 4th sequence) starts >= 30 cm from the object, approaches on a min-jerk
-path, pre-shapes and closes its fingers (``grasp_pose_coefficients``), stops where its
-nearest vertex is ~2 mm from the object surface, lifts and moves the object rigidly (with
-intent-dependent rotations), puts it back on the table, releases and retreats. The other
-hand rests > 20 cm away, except in bimanual sequences (intents pass/offhand and every 4th
-sequence from the second) where it also holds the object for a stretch of frames.
+Motion of one sequence (deterministic per seed, vectorised over frames, 120 fps):
+
+* the object rests on the table (its lowest vertex on the top, seeded yaw and place);
+* one active hand (the left in every 4th sequence, else the right) starts with its nearest
+  vertex >= 32 cm from the object, approaches on a min-jerk path (arcing up), opens to a
+  pre-shape, moves in and closes its fingers (``grasp_pose_coefficients``);
+* the grasp is searched, once per sequence, against 20k surface samples of the posed object
+  (KD-trees): the hand's palm centre (or, for low objects approached from above, the point
+  between thumb and fingertips) is aimed at a grasp site and moved along the approach
+  direction to exact first contact, where its nearest vertex is 2 mm from the samples; the
+  fingers then close until the middle/distal phalanges of two digits reach the surface
+  without any vertex going > 2 mm into the object or under the table. The best of a few
+  approach directions/pre-shapes is kept (feasible, wraps two digits, most vertices within
+  5 mm);
+* from the end of the closing (``info["grasp"][0]``) to the put-down (``info["grasp"][1]``)
+  the object follows the hand rigidly: lift, intent-dependent keyframes (to the head for
+  drink/eat/see/..., tilts for pour/use/..., towards the other hand for pass/offhand, free
+  rotations for inspect), put down (rotation about the vertical only, so it rests again);
+  then the hand opens and retreats. Smooth noise on every free motion (zero at contact);
+* the other hand rests palm-down on the other side, > 20 cm from the object, except in
+  bimanual sequences (intents pass/offhand and every 4th sequence from the second, when a
+  clear grasp is found): there it leaves its rest, holds the object (attached rigidly,
+  fingers closed on it, its contact labels set) for ``info["touch"]`` frames and goes back
+  (``info["touch_window"]`` includes the transitions).
+
+Near-object frames cover most of a sequence: with the default 480 frames, keeping every 4th
+frame and dropping frames whose wrist is > 15 cm from the object (and the other hand's contact
+frames) leaves runs of >= 45 frames, enough for windows of 30.
 """
 
 from __future__ import annotations
@@ -74,6 +95,8 @@ CONTACT_RADIUS = 0.005   # object vertex labelled when a hand vertex is this clo
 GRASP_CLEARANCE = 0.002  # nearest hand vertex to the object surface at the grasp
 START_DISTANCE = 0.32    # active hand's nearest vertex to the object at frame 0 (>= 0.30)
 N_SURFACE_SAMPLES = 20000
+#: Written at the root: a folder holding it may be rewritten (stale sequences are removed).
+MARKER = "hoi-synth-grab.txt"
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 GENERIC_INTENTS = ("lift", "pass", "offhand", "inspect")
@@ -303,9 +326,6 @@ class _HandKit:
     def transl(self, R: np.ndarray, P: np.ndarray, J0: np.ndarray) -> np.ndarray:
         """MANO transl that puts local vertices v at ``R v + P``: transl = P + R J0 - J0."""
         return P + np.einsum("...ij,j->...i", R, J0) - J0
-
-    def labels(self) -> np.ndarray:
-        return self.vertex_label
 
 
 def _hand_rotation(hf: _HandFrame, d: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -543,12 +563,8 @@ class _Sequence:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def _object_pose_world(R_col: np.ndarray, t: np.ndarray, local: np.ndarray) -> np.ndarray:
-    return local @ R_col.T + t
-
-
-def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int, full_size: bool,
-                   mesh_cache: dict) -> _Sequence:
+def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int, mesh_cache: dict) -> _Sequence:
+    """One sequence's GRAB dict (``data``) and what the generator knows about it (``info``)."""
     rng = np.random.default_rng([int(seed), 202, spec.index])
     T = spec.frames
     t = np.arange(T, dtype=np.float64)
@@ -565,7 +581,7 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     other = "left" if side == "right" else "right"
     sgn = 1.0 if side == "right" else -1.0  # the active hand's side of the body (+x for right)
 
-    mverts, mfaces, samples, normals, centre_l, radius_o = mesh_cache[spec.obj]
+    mverts, _, samples, normals, radius_o = mesh_cache[spec.obj]
     site_l, mode = O.grasp_hint(spec.obj)
 
     # ---------------------------------------------------------------- scene
@@ -577,7 +593,6 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     samples_w = samples @ R0.T + t0
     normals_w = normals @ R0.T
     tree = cKDTree(samples_w)
-    centre_w = R0 @ centre_l + t0
     site_w = R0 @ site_l + t0
     up = np.array([0.0, 0.0, 1.0])
 
@@ -718,7 +733,7 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     R_h[idd] = _slerp_seq(R_h[a6], R_end, s_ret)
     # free-motion noise (zero near the object)
     env_h = np.clip(_ramp(t, a1 - 0.3 * D["approach"], a1 - 0.6 * D["approach"])
-                    + _ramp(t, a7, a7 + 0.5 * D["retreat"]), 0, 1)
+                    + _ramp(t, a7, a7 + 0.5 * D["retreat"]), 0, 1) * _ramp(t, 0, a0)
     P_h += _smooth_noise(rng, T, 3, 0.006, 15) * env_h[:, None]
     R_h = np.einsum("nij,njk->nik", Rotation.from_rotvec(_smooth_noise(rng, T, 3, 0.03, 15) * env_h[:, None]).as_matrix(), R_h)
     # fingers: relaxed -> open pre-shape -> grasp -> open
@@ -732,7 +747,7 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     s_open = _minjerk((t - a6) / (0.6 * D["release"]))
     pose = pose + s_open[:, None] * (c_rel - pose)
     finger_env = np.clip(_ramp(t, a1 - 0.2 * D["approach"], a1 - 0.5 * D["approach"])
-                         + _ramp(t, a7, a7 + 0.3 * D["retreat"]), 0, 1)
+                         + _ramp(t, a7, a7 + 0.3 * D["retreat"]), 0, 1) * _ramp(t, 0, a0)
     pose[:, :8] += _smooth_noise(rng, T, 8, 0.04, 10) * finger_env[:, None] * np.linspace(1, 0.3, 8)
     hands = {side: (R_h, P_h, pose)}
 
@@ -812,8 +827,8 @@ def _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, 
     """
     T = len(t)
     span = a5 - a4
-    tr = max(4, int(round(0.15 * span)))
-    dur = max(8, int(round(0.35 * span)))
+    tr = max(4, min(60, int(round(0.15 * span))))
+    dur = max(8, min(360, int(round(0.35 * span))))
     te = a5 - tr - 2
     tb = te - dur
     if tb - tr < a4:
@@ -1050,9 +1065,14 @@ def write_grab_root(out: str | os.PathLike, *, subjects: int = 2, sequences_per_
             for s in specs:
                 s.frames = min(4460, int(math.ceil(s.frames * 100_000 / total)) + 1)
 
+    existing = sorted((out / "grab").glob("s*/*.npz")) if (out / "grab").is_dir() else []
+    if existing and not (out / MARKER).is_file():
+        raise FileExistsError(f"{out / 'grab'} already holds sequence files that this generator did not write; "
+                              "choose an empty folder (a real GRAB root is never overwritten)")
     for sub in ("grab", "mano", "tools/object_meshes/contact_meshes",
                 "tools/subject_meshes/male", "tools/subject_meshes/female"):
         (out / sub).mkdir(parents=True, exist_ok=True)
+    (out / MARKER).write_text("written by hoidata.synth.grab.write_grab_root (synthetic GRAB layout)\n")
     mano_dir = out / "mano"
     for side, fname in (("right", "MANO_RIGHT.pkl"), ("left", "MANO_LEFT.pkl")):
         write_mano_pkl(build_hand_arrays(side, seed), mano_dir / fname, seed=seed)
@@ -1067,7 +1087,7 @@ def write_grab_root(out: str | os.PathLike, *, subjects: int = 2, sequences_per_
         write_ply(mesh_dir / f"{name}.ply", v, f)
         samples, normals = O.surface_samples(name, N_SURFACE_SAMPLES, full_size, return_normals=True)
         ctr = (v.max(0) + v.min(0)) / 2
-        mesh_cache[name] = (v, f, samples, normals, ctr, float(np.linalg.norm(v - ctr, axis=1).max()))
+        mesh_cache[name] = (v, f, samples, normals, float(np.linalg.norm(v - ctr, axis=1).max()))
     tm = O.table_mesh()
     write_ply(mesh_dir / "table.ply", tm.vertices, tm.faces)
 
@@ -1091,7 +1111,7 @@ def write_grab_root(out: str | os.PathLike, *, subjects: int = 2, sequences_per_
             subj_templates[s] = tmpl
         total = len(specs)
         for i, spec in enumerate(specs):
-            seq = _make_sequence(spec, kits, subj_templates[spec.subject], seed, full_size, mesh_cache)
+            seq = _make_sequence(spec, kits, subj_templates[spec.subject], seed, mesh_cache)
             path = out / "grab" / spec.sbj / f"{spec.name}.npz"
             path.parent.mkdir(parents=True, exist_ok=True)
             write_npz(path, seq.data)
@@ -1102,6 +1122,15 @@ def write_grab_root(out: str | os.PathLike, *, subjects: int = 2, sequences_per_
             del seq
             if progress is not None:
                 progress(i + 1, total)
+
+    # a rewritten folder keeps only this run's sequences
+    written = {out / s["path"] for s in seq_infos}
+    for stale in existing:
+        if stale not in written:
+            stale.unlink()
+    for folder in (out / "grab").iterdir():
+        if folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()
 
     splits = {k: [s["name"] for s in seq_infos if s["split"] == k] for k in ("train", "val", "test")}
     n_bytes = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
