@@ -68,18 +68,24 @@ def main() -> None:
     naive = rate(n_naive, time.perf_counter() - t0)
     print(f"  zarr, one read per window       {naive:>10,.0f} windows/s  ({naive / base:6.1%} of memmap)")
 
-    cache = _ChunkCache(16)
-    t0 = time.perf_counter()
-    for s in starts:
-        cache.window(arr, "v", int(s), T, ds.chunk)
-    cached = rate(len(starts), time.perf_counter() - t0)
-    print(f"  zarr, chunk cache, same array   {cached:>10,.0f} windows/s  ({cached / base:6.1%} of memmap)")
+    for label, budget in (("cold (4 chunks)", 4 * arr.nbytes // max(arr.shape[0], 1) * ds.chunk),
+                          ("warm (1 GB)", 2**30)):
+        cache = _ChunkCache(budget)
+        if budget == 2**30:  # an epoch to fill it, as training's later epochs see it
+            for s in starts:
+                cache.window(arr, "v", int(s), T, ds.chunk)
+        t0 = time.perf_counter()
+        for s in starts:
+            np.array(cache.window(arr, "v", int(s), T, ds.chunk))  # a copy, as the memmap read makes
+        cached = rate(len(starts), time.perf_counter() - t0)
+        print(f"  zarr, chunk cache {label:<15} {cached:>10,.0f} windows/s  ({cached / base:6.1%} of memmap)")
 
-    t0 = time.perf_counter()
-    for i in order:
-        ds[int(i)]
-    full = rate(len(order), time.perf_counter() - t0)
-    print(f"  WindowDataset item (9 arrays)   {full:>10,.0f} windows/s  (inputs, targets, pose, ids)")
+    for label in ("first epoch", "later epochs"):
+        t0 = time.perf_counter()
+        for i in order:
+            ds[int(i)]
+        full = rate(len(order), time.perf_counter() - t0)
+        print(f"  WindowDataset item, {label:<12} {full:>8,.0f} windows/s  (9 arrays: inputs, targets, pose, ids)")
 
     import torch
     from torch.utils.data import DataLoader
@@ -92,12 +98,14 @@ def main() -> None:
             return len(order)
 
     for workers in sorted({0, args.workers}):
-        dl = DataLoader(ds, batch_size=32, sampler=_Fixed(), num_workers=workers,
+        dl = DataLoader(WindowDataset(args.store, args.split, args.view), batch_size=32, sampler=_Fixed(),
+                        num_workers=workers, persistent_workers=workers > 0,
                         multiprocessing_context="fork" if workers else None)
-        t0 = time.perf_counter()
-        n = sum(b["verts_in"].shape[0] for b in dl)
-        r = rate(n, time.perf_counter() - t0)
-        print(f"  DataLoader, {workers} workers, batch 32  {r:>10,.0f} windows/s")
+        for label in ("first epoch", "later epochs"):
+            t0 = time.perf_counter()
+            n = sum(b["verts_in"].shape[0] for b in dl)
+            r = rate(n, time.perf_counter() - t0)
+            print(f"  DataLoader, {workers} workers, batch 32, {label:<12} {r:>8,.0f} windows/s")
 
 
 if __name__ == "__main__":

@@ -25,23 +25,44 @@ from .features import ANCHORS
 
 
 class _ChunkCache:
-    """Decoded chunks of zarr arrays: an LRU of ``size`` chunks for each array key."""
+    """Decoded chunks of zarr arrays, least recently used evicted, bounded in bytes.
 
-    def __init__(self, size: int):
-        self.size = max(2, int(size))
-        self._data: dict[str, OrderedDict] = {}
+    Every array keeps at least its ``min_per_array`` most recent chunks (a window spans at
+    most two); beyond that the budget ``max_bytes`` decides, so a split that fits is decoded
+    once and then served from memory for every later epoch.
+    """
+
+    def __init__(self, max_bytes: int, min_per_array: int = 2):
+        self.max_bytes = int(max_bytes)
+        self.min_per_array = int(min_per_array)
+        self._data: OrderedDict = OrderedDict()
+        self._count: dict[str, int] = {}
+        self.nbytes = 0
+        self.decoded = 0
 
     def get(self, arr, key: str, c: int, chunk: int) -> np.ndarray:
-        lru = self._data.setdefault(key, OrderedDict())
-        hit = lru.get(c)
+        k = (key, c)
+        hit = self._data.get(k)
         if hit is not None:
-            lru.move_to_end(c)
+            self._data.move_to_end(k)
             return hit
         block = arr[c * chunk:(c + 1) * chunk]
-        lru[c] = block
-        while len(lru) > self.size:
-            lru.popitem(last=False)
+        self.decoded += 1
+        self._data[k] = block
+        self._count[key] = self._count.get(key, 0) + 1
+        self.nbytes += block.nbytes
+        self._evict()
         return block
+
+    def _evict(self) -> None:
+        for old in list(self._data):
+            if self.nbytes <= self.max_bytes:
+                return
+            if self._count[old[0]] <= self.min_per_array:
+                continue
+            block = self._data.pop(old)
+            self._count[old[0]] -= 1
+            self.nbytes -= block.nbytes
 
     def window(self, arr, key: str, start: int, length: int, chunk: int) -> np.ndarray:
         c0, c1 = start // chunk, (start + length - 1) // chunk
@@ -65,7 +86,7 @@ class WindowDataset:
     view : input view (``perturbed/balanced``; ``clean`` for an identity task).
     anchor : which features array of the view to read (paper Tab. 3): ``closest-vertex``,
         ``object-center`` or ``bbox-corners``.
-    cache_chunks : decoded chunks kept per array.
+    cache_mb : memory for decoded chunks per process (LRU); a split that fits is decoded once.
 
     Each item is a dict of numpy arrays (the default collate makes tensors):
     ``verts_in (T,778,3) f4`` m, ``feat_in (T,778,3A) f4`` m, ``verts_gt (T,778,3)``,
@@ -75,7 +96,7 @@ class WindowDataset:
     """
 
     def __init__(self, store: str | os.PathLike, split: str, view: str = "perturbed/balanced",
-                 anchor: str = "closest-vertex", cache_chunks: int = 8, windows: np.ndarray | None = None):
+                 anchor: str = "closest-vertex", cache_mb: float = 1024, windows: np.ndarray | None = None):
         self.store = os.fspath(store)
         self.split = split
         self.view = view
@@ -83,7 +104,7 @@ class WindowDataset:
             raise StoreError(f"anchor {anchor!r}: one of {', '.join(ANCHORS)}")
         self.anchor = anchor
         self.feature_array = ANCHORS[anchor]
-        self.cache_chunks = cache_chunks
+        self.cache_mb = cache_mb
         group = st.open_store(self.store)
         if split not in group:
             raise StoreError(f"{self.store}: split {split!r}: not in this store")
@@ -120,7 +141,7 @@ class WindowDataset:
             points = self._group["objects/points"][:]
             self._points = points
             self._centroids = points.astype(np.float64).mean(axis=1)
-            self._cache = _ChunkCache(self.cache_chunks)
+            self._cache = _ChunkCache(int(self.cache_mb * 2**20))
             self._pid = os.getpid()
         return self._arrays
 
@@ -166,6 +187,7 @@ class ChunkAwareSampler:
         self.shuffle = shuffle
         self.seed = int(seed)
         self.epoch = 0
+        self.skip = 0  # items to drop from the next iteration only (resuming mid-epoch)
         self.num_replicas = int(num_replicas)
         self.rank = int(rank)
         keys = dataset.starts // (dataset.chunk * max(1, group_chunks))
@@ -190,7 +212,8 @@ class ChunkAwareSampler:
             # pad by wrapping, then give each rank a contiguous run (keeps chunk locality)
             order = np.resize(order, self.num_samples * self.num_replicas)
             order = order[self.rank * self.num_samples:(self.rank + 1) * self.num_samples]
-        return iter(order.tolist())
+        skip, self.skip = self.skip, 0
+        return iter(order[skip:].tolist())
 
     def __len__(self) -> int:
         return self.num_samples if self.num_replicas > 1 else len(self.dataset)

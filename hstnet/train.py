@@ -60,22 +60,6 @@ class TrainConfig:
     val_split: str = "val"
 
 
-class _Skip:
-    """A sampler that starts ``skip`` items into another (resuming mid-epoch)."""
-
-    def __init__(self, sampler, skip: int):
-        self.sampler, self.skip = sampler, skip
-
-    def __iter__(self):
-        it = iter(self.sampler)
-        for _ in range(self.skip):
-            next(it, None)
-        return it
-
-    def __len__(self):
-        return max(0, len(self.sampler) - self.skip)
-
-
 def _device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -275,17 +259,19 @@ def train(cfg: TrainConfig, *, resume: bool = False, show_progress: bool | None 
 
     drop_last = len(sampler) >= cfg.batch_size
     stopped = False
+    # one loader for the run: with workers, persistent_workers keeps each worker's chunk
+    # cache warm across epochs (a new loader per epoch would start every cache cold)
+    loader = DataLoader(train_ds, batch_size=cfg.batch_size, sampler=sampler, num_workers=cfg.workers,
+                        drop_last=drop_last, persistent_workers=cfg.workers > 0,
+                        # its own generator: a loader must not draw from the global RNG, or a
+                        # resumed run's RNG state would drift from an uninterrupted one's
+                        generator=torch.Generator().manual_seed(cfg.seed),
+                        multiprocessing_context="fork" if cfg.workers and sys.platform == "linux" else None)
     with progress_bar("train", total_steps, unit="steps", enabled=show_progress if rank == 0 else False) as advance:
         advance(step)
         while step < total_steps and not stopped:
             sampler.set_epoch(epoch)
-            loader = DataLoader(train_ds, batch_size=cfg.batch_size,
-                                sampler=_Skip(sampler, batch_in_epoch * cfg.batch_size), num_workers=cfg.workers,
-                                drop_last=drop_last,
-                                # its own generator: creating a loader must not draw from the global RNG,
-                                # or a resumed run's RNG state would drift from an uninterrupted one's
-                                generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch),
-                                multiprocessing_context="fork" if cfg.workers and sys.platform == "linux" else None)
+            sampler.skip = batch_in_epoch * cfg.batch_size
             for batch in loader:
                 b = _to(batch, device)
                 with torch.autocast(device.type, enabled=cfg.amp, dtype=amp_dtype):
