@@ -104,10 +104,27 @@ def synth_grab_cmd(out, subjects, sequences_per_subject, frames, seed, full_size
     summary = synth_grab(out, subjects=subjects, sequences_per_subject=sequences_per_subject,
                          frames=frames, seed=seed, full_size=full_size)
     click.echo(f"wrote synthetic GRAB root: {out}")
-    for key in ("sequences", "source_frames", "objects", "bytes"):
-        if key in summary:
-            click.echo(f"  {key}: {summary[key]}")
+    click.echo(f"  {summary.get('n_sequences')} sequences, {summary.get('n_frames')} source frames (120 fps), "
+               f"{len(summary.get('objects', []))} objects, {summary.get('bytes', 0) / 1e6:.1f} MB")
     click.echo(f"  MANO model: {out}/mano/MANO_RIGHT.pkl, MANO_LEFT.pkl")
+
+
+@synth.command("ho3d")
+@click.argument("out", type=click.Path(file_okay=False))
+@click.option("--sequences", default=3, show_default=True, type=click.IntRange(1, 12), help="Train sequences.")
+@click.option("--frames", default=120, show_default=True, type=click.IntRange(20, 5000), help="Frames per sequence.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed; the same seed writes byte-identical files.")
+def synth_ho3d_cmd(out, sequences, frames, seed):
+    """Write a synthetic HO3D v3-layout root at OUT: train/<SEQ>/meta/NNNN.pkl (real keys; a few
+    unannotated frames hold None), evaluation/, train.txt / evaluation.txt, YCB-style
+    models/<objName>/textured_simple.obj and a synthetic MANO-format model in OUT/mano/.
+    Coordinates: the OpenGL camera frame (z < 0); object pose v = R(objRot) v_model + objTrans.
+    """
+    from pipelines.synth import synth_ho3d
+
+    summary = synth_ho3d(out, sequences=sequences, frames=frames, seed=seed)
+    click.echo(f"wrote synthetic HO3D root: {out} ({summary.get('n_files')} files, "
+               f"{summary.get('bytes', 0) / 1e6:.1f} MB; train sequences {', '.join(summary['train'])})")
 
 
 # --------------------------------------------------------------------------- mano

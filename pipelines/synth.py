@@ -20,8 +20,17 @@ def synth_grab(out: str | os.PathLike, *, subjects: int = 2, sequences_per_subje
     with progress_bar("synth grab", total, unit="sequences", enabled=show_progress) as advance:
         summary = write_grab_root(out, subjects=subjects, sequences_per_subject=sequences_per_subject,
                                   frames=frames, seed=seed, full_size=full_size,
-                                  progress=lambda done, tot: advance(1))
+                                  progress=lambda done, tot: advance(1, total=tot))
     mark_synthetic(out, summary)
+    return summary
+
+
+def synth_ho3d(out: str | os.PathLike, *, sequences: int = 3, frames: int = 120, seed: int = 0) -> dict:
+    """Write a synthetic HO3D v3-layout root (train/, evaluation/, models/, mano/) at ``out``."""
+    from hoidata.synth.ho3d import write_ho3d_root
+
+    summary = write_ho3d_root(out, sequences=sequences, frames=frames, seed=seed)
+    mark_synthetic(out, {k: v for k, v in summary.items() if isinstance(v, (int, float, str))})
     return summary
 
 

@@ -791,19 +791,10 @@ def grasp_hint(name: str) -> tuple[np.ndarray, str]:
 def _samples(name: str, n: int, full_size: bool) -> tuple[np.ndarray, np.ndarray]:
     import zlib
 
+    from hoidata.objects import sample_surface
+
     v, f, _ = _built(name, full_size)
-    tri = v[f]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area = np.linalg.norm(cross, axis=1)
-    rng = np.random.default_rng(zlib.crc32(name.encode()))
-    cdf = np.cumsum(area)
-    face = np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right").clip(0, len(f) - 1)
-    r1, r2 = rng.random(n), rng.random(n)
-    s = np.sqrt(r1)
-    bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    pts = np.einsum("nk,nkj->nj", bary, tri[face])
-    normals = cross[face] / np.maximum(area[face], 1e-30)[:, None]
-    return pts, normals
+    return sample_surface(v, f, n, zlib.crc32(name.encode()))
 
 
 def surface_samples(name: str, n: int = 20000, full_size: bool = False, return_normals: bool = False):
