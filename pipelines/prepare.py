@@ -19,9 +19,8 @@ import shutil
 import time
 import uuid
 from dataclasses import asdict, dataclass, field
+from typing import Any, Callable
 from pathlib import Path
-from typing import Any
-
 import numpy as np
 
 from hoidata import __version__
@@ -216,8 +215,9 @@ def _write_split_tables(group, split: str, records: list[dict], params: PrepareP
     st.write_array(seqg, "v_template", tmpl, ("sequence", "vertex", "xyz"),
                    "MANO v_template used for this sequence (the subject's hand mesh, not mirrored)", "m",
                    chunks=(max(1, min(len(rows), 64)), 778, 3))
-    st.write_array(seqg, "betas", np.zeros((len(rows), 10), np.float32), ("sequence", "beta"),
-                   "MANO shape coefficients (GRAB: zeros; the template carries the shape)")
+    betas = np.array([r["meta"].get("betas") or [0.0] * 10 for r in rows], np.float32).reshape(len(rows), 10)
+    st.write_array(seqg, "betas", betas, ("sequence", "beta"),
+                   "MANO shape coefficients (GRAB: zeros, the template carries the shape; HO3D: handBeta)")
     cs, cl = [], []
     for r in rows:
         for s, length in r["clips"]:
@@ -237,6 +237,31 @@ def _write_split_tables(group, split: str, records: list[dict], params: PrepareP
     return {"frames": total, "sequences": len(rows), "clips": int(len(cs_a)), "windows": int(len(ws))}
 
 
+@dataclass
+class SourcePlan:
+    """What a dataset reader hands the generic prepare runner.
+
+    ``items``: one task dict per source unit (a GRAB file, an HO3D sequence), each with at
+    least ``split``, ``object`` and ``label`` (shown in skip lists), in a fixed order;
+    ``mesh(object) -> (V, F, rel_path)``; ``task_fn(task) -> list[HandFrames]`` runs on the
+    workers; ``template(meta) -> (778, 3)`` gives a record's MANO template (for the
+    sequences table); ``param_attrs`` describe ``hand/params``; ``attrs`` are extra root attrs.
+    """
+
+    dataset: str
+    source_layout: str
+    source: str
+    items: list
+    excluded: list
+    mesh: Callable
+    task_fn: Callable
+    template: Callable
+    pose_dim: int
+    param_attrs: dict
+    attrs: dict
+    models: dict
+
+
 def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os.PathLike, *,
                  params: PrepareParams | None = None, workers: int | None = None, scheduler: str | None = None,
                  resume: bool = False, overwrite: bool = False, show_progress: bool | None = None,
@@ -247,31 +272,55 @@ def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os
     simulate a crash between writes.
     """
     params = params or PrepareParams()
-    out = os.fspath(out)
-    t0 = time.perf_counter()
     groot = find_grab_root(root)
     log(f"GRAB root: {groot.root} (given as {groot.found_as})")
     files = groot.sequences(list(params.subjects) or None)
     if not files:
         raise InputError(groot.grab_dir, None, "no sequence files (grab/s*/<obj>_<intent>*.npz)")
     models = {side: load_mano(mano, side) for side in params.hand_list()}
-    mano_sha = {side: m.sha256 for side, m in models.items()}
-    phash = _params_hash(params, mano_sha)
-
-    # which files go where
-    plan = []
-    excluded = []
+    items, excluded = [], []
     for f in files:
         obj = f.name.split("_", 1)[0]
         split = split_of(obj, params.splits)
         if split is None:
             excluded.append(str(f.relative_to(groot.grab_dir)))
             continue
-        plan.append((f, obj, split))
-    if not plan:
+        items.append({"file": str(f), "root": str(groot.root), "mano": os.fspath(mano), "split": split,
+                      "object": obj, "label": str(f)})
+    if not items:
         raise InputError(params.splits and "--splits" or groot.grab_dir, None, "no sequence belongs to any split")
-    split_names = [s for s in (list(params.splits) or list(st.SPLITS))]
 
+    def mesh(obj: str):
+        rel = f"tools/object_meshes/contact_meshes/{obj}.ply"
+        p = groot.root / rel
+        if not p.is_file():
+            raise InputError(p, "object.object_mesh", f"object mesh for {obj!r} does not exist")
+        m = load_mesh(p, p, "object mesh")
+        return np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64), rel
+
+    plan = SourcePlan(
+        dataset="synthetic" if (groot.root / SYNTHETIC_MARKER).exists() else "grab", source_layout="grab",
+        source=str(Path(root).resolve()), items=items, excluded=excluded, mesh=mesh, task_fn=process_grab_file,
+        template=lambda meta: _template(meta["vtemp"], meta["name"], "vtemp"), pose_dim=24,
+        param_attrs={"layer": "smplx MANO", "use_pca": True, "num_pca_comps": 24, "flat_hand_mean": True,
+                     "betas": "zeros: the subject's template (sequences/v_template) carries the shape",
+                     "left": "left-hand frames hold MANO_LEFT parameters; their vertices are mirrored"},
+        attrs={"coordinate_frame": "GRAB world frame (z up), metres"}, models=models)
+    return run_prepare(plan, out, params=params, workers=workers, scheduler=scheduler, resume=resume,
+                       overwrite=overwrite, show_progress=show_progress, log=log, _fail_after=_fail_after)
+
+
+def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PrepareParams, workers: int | None = None,
+                scheduler: str | None = None, resume: bool = False, overwrite: bool = False,
+                show_progress: bool | None = None, log=print, _fail_after: int | None = None) -> dict:
+    """The source-independent part of every ``hoi prepare``: store, ledger, dask tasks, writes."""
+    out = os.fspath(out)
+    t0 = time.perf_counter()
+    models = plan.models
+    mano_sha = {side: m.sha256 for side, m in models.items()}
+    phash = _params_hash(params, mano_sha)
+    excluded = plan.excluded
+    split_names = [s for s in (list(params.splits) or list(st.SPLITS))]
     # the store: fresh, resumed or refused
     exists = st.store_exists(out)
     if not exists and os.path.isdir(out) and os.listdir(out):
@@ -303,21 +352,15 @@ def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os
         group = zarr.open_group(out, mode="w")
         # objects first: every frame refers to them
         meshes, mesh_paths = {}, {}
-        for _, obj, _ in plan:
-            if obj in meshes:
-                continue
-            rel = f"tools/object_meshes/contact_meshes/{obj}.ply"
-            p = groot.root / rel
-            if not p.is_file():
-                raise InputError(p, "object.object_mesh", f"object mesh for {obj!r} does not exist")
-            m = load_mesh(p, p, "object mesh")
-            meshes[obj] = (np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64))
-            mesh_paths[obj] = rel
+        for item in plan.items:
+            obj = item["object"]
+            if obj not in meshes:
+                v, f, rel = plan.mesh(obj)
+                meshes[obj], mesh_paths[obj] = (v, f), rel
         table = build_object_table(meshes, params.points, params.seed)
         _write_objects(group, table, mesh_paths)
-        st.set_hoi_attrs(group, schema=st.SCHEMA_VERSION,
-                         dataset="synthetic" if (groot.root / SYNTHETIC_MARKER).exists() else "grab",
-                         source_layout="grab", created_by=f"hoi {__version__}", source=str(Path(root).resolve()),
+        st.set_hoi_attrs(group, schema=st.SCHEMA_VERSION, dataset=plan.dataset, source_layout=plan.source_layout,
+                         created_by=f"hoi {__version__}", source=plan.source, **plan.attrs,
                          mano=mano_sha, mano_paths={side: m.path for side, m in models.items()},
                          prepare=params.to_json(), params_hash=phash,
                          fps=None, complete=False, writing=True)
@@ -325,16 +368,14 @@ def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os
             sg = group.require_group(split)
             sg.attrs["description"] = f"the {split} split; this group is the clean (ground-truth) view"
             pg = sg.require_group("hand/params")
-            pg.attrs.update({"layer": "smplx MANO", "use_pca": True, "num_pca_comps": 24, "flat_hand_mean": True,
-                             "betas": "zeros: the subject's template (sequences/v_template) carries the shape",
-                             "left": "left-hand frames hold MANO_LEFT parameters; their vertices are mirrored"})
-            SplitWriter(sg, st.FRAME_SPECS, params.chunk)  # creates the empty arrays
+            pg.attrs.update(plan.param_attrs)
+            SplitWriter(sg, st.frame_specs(plan.pose_dim), params.chunk)  # creates the empty arrays
         ledger = {"params_hash": phash, "files_done": 0, "splits": {s: {"flushed": 0, "records": []}
                                                                      for s in split_names}, "skipped": []}
         write_ledger(out, ledger)
     else:
         group = zarr.open_group(out, mode="r+")
-        log(f"resuming {out}: {ledger['files_done']} of {len(plan)} files done before")
+        log(f"resuming {out}: {ledger['files_done']} of {len(plan.items)} items done before")
 
     objects = group["objects"]
     names = list(objects["names"][:])
@@ -356,13 +397,13 @@ def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os
     writers = {}
     for split, sd in ledger["splits"].items():
         start = sd["records"][-1]["offset"] + sd["records"][-1]["n"] if sd["records"] else 0
-        writers[split] = SplitWriter(group[split], st.FRAME_SPECS, params.chunk, flushed=sd["flushed"],
+        writers[split] = SplitWriter(group[split], st.frame_specs(plan.pose_dim), params.chunk, flushed=sd["flushed"],
                                      start=start, create=False)
 
     tasks = []
-    for i, (f, obj, split) in enumerate(plan):
-        tasks.append({"file": str(f), "root": str(groot.root), "mano": os.fspath(mano),
-                      "params": params, "split": split,
+    for item in plan.items:
+        obj = item["object"]
+        tasks.append({**item, "params": params,
                       "entries": {h: entry_of[(obj, h == "left")] for h in params.hand_list()},
                       "points": {h: np.asarray(points[entry_of[(obj, h == "left")]]) for h in params.hand_list()}})
     todo = list(range(resume_from, len(tasks)))
@@ -377,12 +418,12 @@ def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os
             progress_bar("prepare grab", len(tasks), unit="sequences", enabled=show_progress,
                          rate_label="source frames") as advance:
         advance(resume_from)
-        run = run_in_order(client, process_grab_file, [tasks[i] for i in todo],
+        run = run_in_order(client, plan.task_fn, [tasks[i] for i in todo],
                            key_prefix=f"hoi-prepare-{uuid.uuid4().hex[:8]}", on_error=on_error)
         for j, result in run:
             i = todo[j]
             if isinstance(result, BaseException):
-                ledger["skipped"].append({"file_index": i, "file": tasks[i]["file"], "error": str(result)})
+                ledger["skipped"].append({"file_index": i, "file": tasks[i]["label"], "error": str(result)})
                 log(f"skipped: {result}")
             else:
                 split = tasks[i]["split"]
@@ -413,8 +454,7 @@ def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os
     summary: dict[str, Any] = {"store": out, "splits": {}}
     for split, w in writers.items():
         ledger["splits"][split]["flushed"] = w.flush(final=True)
-        templates = {r["row"]: _template(r["meta"]["vtemp"], r["meta"]["name"], "vtemp")
-                     for r in ledger["splits"][split]["records"] if r["n"] > 0}
+        templates = {r["row"]: plan.template(r["meta"]) for r in ledger["splits"][split]["records"] if r["n"] > 0}
         summary["splits"][split] = _write_split_tables(group, split, ledger["splits"][split]["records"], params,
                                                        templates)
     fps = sorted({r["meta"]["source_fps"] for sd in ledger["splits"].values() for r in sd["records"]})
