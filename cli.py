@@ -232,6 +232,58 @@ def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window,
         click.echo(f"  skipped: {f}")
 
 
+@prepare.command("ho3d")
+@click.argument("root", type=click.Path())
+@click.option("--mano", required=True, type=click.Path(), help="MANO model (MANO_RIGHT.pkl, or its folder).")
+@click.option("--models", required=True, type=click.Path(), help="YCB models folder: <objName>/textured_simple.obj.")
+@click.option("--out", required=True, type=click.Path(), help="Store to write (NAME.zarr).")
+@click.option("--step", default=1, show_default=True, type=click.IntRange(1, 100), help="Keep every STEP-th frame id.")
+@click.option("--fps", default=30.0, show_default=True, type=float, help="Source frame rate recorded in the store.")
+@click.option("--max-distance", default=0.15, show_default=True, type=click.FloatRange(0, None, min_open=True),
+              help="Drop frames whose wrist centre is farther than this from the object (metres).")
+@click.option("--points", default=8000, show_default=True, type=click.IntRange(16, 1_000_000))
+@click.option("--window", default=30, show_default=True, type=click.IntRange(1, 10_000))
+@click.option("--stride", default=15, show_default=True, type=click.IntRange(1, 10_000))
+@click.option("--splits", "splits_file", default=None, type=click.Path(),
+              help="JSON mapping split -> sequence names (default: by sequence prefix, see docs/formats.md).")
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--chunk", default=256, show_default=True, type=click.IntRange(1, 1 << 20))
+@_parallel_options
+@click.option("--resume", is_flag=True, help="Finish an interrupted run (same options).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing store.")
+@click.option("--skip-bad", is_flag=True, help="Skip (and list) sequences with bad input.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def prepare_ho3d_cmd(root, mano, models, out, step, fps, max_distance, points, window, stride, splits_file, seed,
+                     chunk, workers, scheduler, resume, overwrite, skip_bad, quiet):
+    """Convert the HO3D root ROOT (train/, train.txt) into a store with the same contract and
+    stages as GRAB: frames listed in train.txt and annotated, MANO with the full pose and
+    betas, objects posed from HO3D's column convention (stored rotation = R^T), the distance
+    filter, clips of consecutive frame ids, windows and features. "world" is HO3D's OpenGL
+    camera frame.
+
+    \b
+    Example:
+      hoi synth ho3d data/ho3d-synth --frames 300
+      hoi prepare ho3d data/ho3d-synth --mano data/ho3d-synth/mano --models data/ho3d-synth/models --out data/ho3d.zarr
+    """
+    from pipelines.prepare import PrepareParams, load_splits, prepare_ho3d
+
+    if resume and overwrite:
+        raise click.UsageError("--resume and --overwrite exclude each other")
+    params = PrepareParams(step=step, hands="right", max_distance=max_distance, points=points, window=window,
+                           stride=stride, splits=load_splits(splits_file), seed=seed, chunk=chunk, skip_bad=skip_bad)
+    log = (lambda *a, **k: None) if quiet else (lambda msg: click.echo(msg, err=True))
+    summary = prepare_ho3d(root, mano, models, out, params=params, fps=fps, workers=workers, scheduler=scheduler,
+                           resume=resume, overwrite=overwrite, show_progress=False if quiet else None, log=log)
+    if summary.get("already_complete"):
+        click.echo(f"{out}: already complete")
+        return
+    click.echo(f"wrote {out} in {summary['elapsed_s']:.1f} s")
+    for split, d in summary["splits"].items():
+        click.echo(f"  {split:<5} {d['frames']:>7} frames  {d['sequences']:>4} sequences  {d['clips']:>4} clips  "
+                   f"{d['windows']:>5} windows")
+
+
 # --------------------------------------------------------------------------- perturb / features
 
 

@@ -470,3 +470,113 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
     summary["counts"] = counts
     summary["elapsed_s"] = time.perf_counter() - t0
     return summary
+
+
+# --------------------------------------------------------------------------- HO3D
+
+#: A documented default split of HO3D's train sequences by object (the evaluation set has no
+#: hand ground truth and stays out of the GT splits): sequence-name prefixes per split.
+HO3D_DEFAULT_SPLITS = {"test": ("SM", "MC", "ShSu"), "val": ("SB", "GSF")}
+
+
+def ho3d_split_of(seq: str, splits: dict[str, list[str]]) -> str | None:
+    """Split of an HO3D sequence: ``--splits`` lists sequence names; default by name prefix."""
+    if splits:
+        for split, names in splits.items():
+            if seq in names:
+                return split
+        return None
+    stem = seq.rstrip("0123456789")
+    for split, prefixes in HO3D_DEFAULT_SPLITS.items():
+        if stem in prefixes:
+            return split
+    return "train"
+
+
+@functools.lru_cache(maxsize=4)
+def _full_pose_layer(mano_path: str) -> ManoLayer:
+    import torch
+
+    torch.set_num_threads(1)
+    return ManoLayer(load_mano(mano_path, "right"), use_pca=False, flat_hand_mean=True)
+
+
+def process_ho3d_sequence(task: dict) -> list[HandFrames]:
+    """Worker task: one HO3D sequence (its listed, annotated frames) -> clean-view frames."""
+    from scipy.spatial.transform import Rotation
+
+    from hoidata.ho3d import ho3d_to_store_pose, read_ho3d_sequence
+
+    params: PrepareParams = task["params"]
+    seq = read_ho3d_sequence(task["root"], task["seq"], task["frames"], split="train")
+    keep = np.flatnonzero(seq.frame_ids % params.step == 0)
+    fid = seq.frame_ids[keep]
+    R_row, t = ho3d_to_store_pose(seq.obj_rot[keep], seq.obj_trans[keep])
+    # hand_frames poses objects from GRAB-style rotation vectors (world = local @ R(rv) + t)
+    rotvec = Rotation.from_matrix(R_row).as_rotvec() if len(keep) else np.zeros((0, 3))
+    betas = seq.betas[keep[0]] if len(keep) else np.zeros(10)
+    meta = {"name": f"train/{seq.seq}", "subject": seq.seq.rstrip("0123456789"), "object_name": seq.obj_name,
+            "intent": "grasp", "hand": "right", "source_fps": float(task.get("fps", 30.0)), "vtemp": None,
+            "betas": [float(b) for b in betas]}
+    frames = hand_frames(hand="right", source_frames=fid, global_orient=seq.global_orient[keep],
+                         hand_pose=seq.hand_pose[keep], transl=seq.transl[keep], object_rotvec=rotvec,
+                         object_transl=t, layer=_full_pose_layer(task["mano"]), v_template=None, betas=betas,
+                         object_entry=task["entries"]["right"], tree=_tree(task["points"]["right"].tobytes()),
+                         params=params.protocol(), meta=meta)
+    frames.counts["source_frames"] = int(len(task["frames"]))
+    frames.counts["unannotated"] = int(seq.n_unannotated)
+    return [frames]
+
+
+def prepare_ho3d(root: str | os.PathLike, mano: str | os.PathLike, models: str | os.PathLike,
+                 out: str | os.PathLike, *, params: PrepareParams | None = None, fps: float = 30.0,
+                 workers: int | None = None, scheduler: str | None = None, resume: bool = False,
+                 overwrite: bool = False, show_progress: bool | None = None, log=print) -> dict:
+    """Convert an HO3D (v2/v3) root into a store at ``out`` with the same stages as GRAB.
+
+    Frames listed in ``train.txt`` and annotated; MANO with the full 45-D pose and the
+    frame's betas (right hand only); objects posed from HO3D's column convention into the
+    store's row convention (``rotation = R^T``); coordinates stay in HO3D's OpenGL camera
+    frame (no reflection). ``params.step`` defaults to 1 here (no downsampling).
+    """
+    from hoidata.ho3d import find_ho3d_root, load_ycb_model, read_frame_list, read_meta
+
+    params = params or PrepareParams(step=1, hands="right")
+    if params.hands != "right":
+        raise InputError(root, "--hands", "HO3D has right hands only")
+    hroot = find_ho3d_root(root)
+    log(f"HO3D root: {hroot}")
+    lists = read_frame_list(hroot, "train")
+    model = load_mano(mano, "right")
+    items, excluded = [], []
+    for seq in sorted(lists):
+        split = ho3d_split_of(seq, params.splits)
+        if split is None:
+            excluded.append(seq)
+            continue
+        first = hroot / "train" / seq / "meta" / f"{lists[seq][0]:04d}.pkl"
+        obj = read_meta(first).get("objName")
+        if not isinstance(obj, str):
+            raise InputError(first, "objName", "missing or not a string")
+        items.append({"root": str(hroot), "seq": seq, "frames": list(lists[seq]), "mano": os.fspath(mano),
+                      "split": split, "object": obj, "label": f"train/{seq}", "fps": fps})
+    if not items:
+        raise InputError(hroot / "train.txt", None, "no listed sequence belongs to any split")
+
+    def mesh(obj: str):
+        v, f = load_ycb_model(models, obj)
+        return v, f, f"{obj}/textured_simple.obj"
+
+    tmpl = model.v_template
+    plan = SourcePlan(
+        dataset="synthetic" if (hroot / SYNTHETIC_MARKER).exists() else "ho3d", source_layout="ho3d",
+        source=str(Path(root).resolve()), items=items, excluded=excluded, mesh=mesh, task_fn=process_ho3d_sequence,
+        template=lambda meta: tmpl, pose_dim=45,
+        param_attrs={"layer": "smplx MANO", "use_pca": False, "num_pca_comps": 45, "flat_hand_mean": True,
+                     "betas": "per sequence in sequences/betas (HO3D handBeta); template: the model's"},
+        attrs={"coordinate_frame": "HO3D OpenGL camera frame (x right, y up, z towards the viewer; "
+                                   "objects at z < 0), metres; not reflected",
+               "models": os.fspath(models), "source_fps": fps},
+        models={"right": model})
+    return run_prepare(plan, out, params=params, workers=workers, scheduler=scheduler, resume=resume,
+                       overwrite=overwrite, show_progress=show_progress, log=log)
