@@ -45,8 +45,12 @@ def query_nearest(tree: cKDTree, points: np.ndarray, workers: int = 1) -> tuple[
 
 
 def object_tree(points: np.ndarray) -> cKDTree:
-    """KD-tree over an object's local points ``(P, 3)``."""
-    return cKDTree(np.asarray(points, dtype=np.float64))
+    """KD-tree over an object's local points ``(P, 3)``.
+
+    Leaves of 32 points: hand vertices are often centimetres from the surface, where a
+    query visits many leaves; larger leaves measured ~15 % faster than scipy's default 16.
+    """
+    return cKDTree(np.asarray(points, dtype=np.float64), leafsize=32)
 
 
 def closest_point_features(hand_verts: np.ndarray, rotation: np.ndarray, translation: np.ndarray,
