@@ -167,6 +167,19 @@ def _parallel_options(f):
     return f
 
 
+def _echo_prepared(out: str, summary: dict) -> None:
+    """What a prepare wrote, per split."""
+    if summary.get("already_complete"):
+        click.echo(f"{out}: already complete")
+        return
+    click.echo(f"wrote {out} in {summary['elapsed_s']:.1f} s")
+    for split, d in summary["splits"].items():
+        click.echo(f"  {split:<5} {d['frames']:>7} frames  {d['sequences']:>4} sequences  {d['clips']:>4} clips  "
+                   f"{d['windows']:>5} windows")
+    for f in summary.get("skipped", []):
+        click.echo(f"  skipped: {f}")
+
+
 @prepare.command("grab")
 @click.argument("root", type=click.Path())
 @click.option("--mano", required=True, type=click.Path(),
@@ -221,15 +234,7 @@ def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window,
     log = (lambda *a, **k: None) if quiet else (lambda msg: click.echo(msg, err=True))
     summary = prepare_grab(root, mano, out, params=params, workers=workers, scheduler=scheduler, resume=resume,
                            overwrite=overwrite, show_progress=False if quiet else None, log=log)
-    if summary.get("already_complete"):
-        click.echo(f"{out}: already complete")
-        return
-    click.echo(f"wrote {out} in {summary['elapsed_s']:.1f} s")
-    for split, d in summary["splits"].items():
-        click.echo(f"  {split:<5} {d['frames']:>7} frames  {d['sequences']:>4} sequences  {d['clips']:>4} clips  "
-                   f"{d['windows']:>5} windows")
-    for f in summary["skipped"]:
-        click.echo(f"  skipped: {f}")
+    _echo_prepared(out, summary)
 
 
 @prepare.command("ho3d")
@@ -275,13 +280,7 @@ def prepare_ho3d_cmd(root, mano, models, out, step, fps, max_distance, points, w
     log = (lambda *a, **k: None) if quiet else (lambda msg: click.echo(msg, err=True))
     summary = prepare_ho3d(root, mano, models, out, params=params, fps=fps, workers=workers, scheduler=scheduler,
                            resume=resume, overwrite=overwrite, show_progress=False if quiet else None, log=log)
-    if summary.get("already_complete"):
-        click.echo(f"{out}: already complete")
-        return
-    click.echo(f"wrote {out} in {summary['elapsed_s']:.1f} s")
-    for split, d in summary["splits"].items():
-        click.echo(f"  {split:<5} {d['frames']:>7} frames  {d['sequences']:>4} sequences  {d['clips']:>4} clips  "
-                   f"{d['windows']:>5} windows")
+    _echo_prepared(out, summary)
 
 
 # --------------------------------------------------------------------------- perturb / features
