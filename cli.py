@@ -485,7 +485,10 @@ def train_cmd(store, view, out, model_name, preset, config_file, spatial, tempor
 
 @cli.command("refine")
 @click.argument("store", type=click.Path())
-@click.option("--checkpoint", required=True, type=click.Path(), help="A run's best.pt or last.pt.")
+@click.option("--checkpoint", default=None, type=click.Path(), help="A run's best.pt or last.pt.")
+@click.option("--tracker", "trackers", multiple=True, type=click.Path(exists=True),
+              help="Import a tracker's output (npz per sequence, or a folder of them; see docs/formats.md) as "
+                   "perturbed/NAME first, then refine it when --checkpoint is given.")
 @click.option("--view", default="perturbed/balanced", show_default=True, help="Input view to refine.")
 @click.option("--split", default="test", show_default=True)
 @click.option("--name", default="hstnet", show_default=True, help="Output view predictions/NAME (and NAME-coarse).")
@@ -501,8 +504,8 @@ def train_cmd(store, view, out, model_name, preset, config_file, spatial, tempor
 @click.option("--mano", default=None, type=click.Path(), help="MANO model (default: as recorded in the store).")
 @click.option("--overwrite", is_flag=True, help="Replace existing prediction views of that name.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def refine_cmd(store, checkpoint, view, split, name, post_opt, iterations, w_accel, w_pose_vel, stride, batch_size,
-               device, mano, overwrite, quiet):
+def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterations, w_accel, w_pose_vel, stride,
+               batch_size, device, mano, overwrite, quiet):
     """Refine VIEW of SPLIT with a trained model: overlapping windows over every clip
     (blended, clip ends covered), then MANO post-optimisation.
 
@@ -514,6 +517,16 @@ def refine_cmd(store, checkpoint, view, split, name, post_opt, iterations, w_acc
     from hstnet.postopt import PostOptConfig
     from pipelines.refine import refine_store
 
+    if trackers:
+        from pipelines.tracker import import_tracker
+
+        imp = import_tracker(store, list(trackers), split=split, name=name, mano=mano, overwrite=overwrite)
+        click.echo(f"imported {imp['files']} tracker file(s) as {imp['view']} ({imp['frames']} frames)")
+        view = imp["view"]
+    if not checkpoint:
+        if trackers:
+            return
+        raise click.UsageError("--checkpoint is required (unless only importing with --tracker)")
     res = refine_store(store, checkpoint=checkpoint, view=view, split=split, name=name, post_opt=post_opt,
                        postopt=PostOptConfig(iterations=iterations, w_accel=w_accel, w_pose_vel=w_pose_vel),
                        stride=stride, batch_size=batch_size, device=device, mano=mano, overwrite=overwrite,
