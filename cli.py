@@ -112,7 +112,8 @@ def synth_grab_cmd(out, subjects, sequences_per_subject, frames, seed, full_size
 @synth.command("ho3d")
 @click.argument("out", type=click.Path(file_okay=False))
 @click.option("--sequences", default=3, show_default=True, type=click.IntRange(1, 12), help="Train sequences.")
-@click.option("--frames", default=120, show_default=True, type=click.IntRange(20, 5000), help="Frames per sequence.")
+@click.option("--frames", default=300, show_default=True, type=click.IntRange(20, 5000),
+              help="Frames per sequence (300 leaves every split clips of >= 30 frames after the filters).")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed; the same seed writes byte-identical files.")
 def synth_ho3d_cmd(out, sequences, frames, seed):
     """Write a synthetic HO3D v3-layout root at OUT: train/<SEQ>/meta/NNNN.pkl (real keys; a few

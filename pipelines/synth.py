@@ -25,7 +25,7 @@ def synth_grab(out: str | os.PathLike, *, subjects: int = 2, sequences_per_subje
     return summary
 
 
-def synth_ho3d(out: str | os.PathLike, *, sequences: int = 3, frames: int = 120, seed: int = 0) -> dict:
+def synth_ho3d(out: str | os.PathLike, *, sequences: int = 3, frames: int = 300, seed: int = 0) -> dict:
     """Write a synthetic HO3D v3-layout root (train/, evaluation/, models/, mano/) at ``out``."""
     from hoidata.synth.ho3d import write_ho3d_root
 
