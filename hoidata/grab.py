@@ -273,18 +273,24 @@ def read_grab_sequence(path: str | os.PathLike, root: GrabRoot, hands: tuple[str
 def touch_masks(contact: np.ndarray) -> dict[str, np.ndarray]:
     """Per frame, does each hand touch the object? ``contact (T, V_obj)`` int labels -> hand -> (T,) bool.
 
-    A lookup table over the label values: one pass over the (large) array.
+    A lookup table over the label values: one pass over the (large) array, indexing with
+    the labels themselves when they are non-negative (no temporary arrays).
     """
     labels = np.asarray(contact)
     if labels.dtype.kind == "f":
         labels = labels.astype(np.int64)
-    lo, hi = (int(labels.min()), int(labels.max())) if labels.size else (0, 0)
-    out = {}
+    if not labels.size:
+        return {hand: np.zeros(labels.shape[0], bool) for hand in HAND_LABELS}
+    lo, hi = int(labels.min()), int(labels.max())
+    shift = min(lo, 0)
+    idx = labels if shift == 0 else labels - shift
+    # one gather into bit codes (1 = left, 2 = right) and one OR-reduction per frame
+    lut = np.zeros(max(hi, 55) - shift + 1, dtype=np.uint8)
+    bits = {"left": 1, "right": 2}
     for hand, ids in HAND_LABELS.items():
-        lut = np.zeros(max(hi, max(ids)) - min(lo, 0) + 1, dtype=bool)
-        lut[np.asarray(ids) - min(lo, 0)] = True
-        out[hand] = lut[labels - min(lo, 0)].any(axis=1) if labels.size else np.zeros(labels.shape[0], bool)
-    return out
+        lut[np.asarray(ids) - shift] |= bits[hand]
+    per_frame = np.bitwise_or.reduce(lut[idx], axis=1)
+    return {hand: (per_frame & bit) > 0 for hand, bit in bits.items()}
 
 
 # --------------------------------------------------------------------------- meshes
