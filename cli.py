@@ -573,6 +573,34 @@ def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations
         click.echo(res["text"])
 
 
+# --------------------------------------------------------------------------- show
+
+
+@cli.command("show")
+@click.argument("store", type=click.Path())
+@click.option("--split", default="test", show_default=True)
+@click.option("--sequence", required=True, help="A sequences/name of the split, e.g. s1/mug_drink_1.")
+@click.option("--views", default="clean", show_default=True,
+              help="Comma-separated views, e.g. clean,perturbed/balanced,predictions/hst.")
+@click.option("--out", required=True, type=click.Path(dir_okay=False),
+              help="FILE.html: an offline interactive page (play/pause, slider, toggles, contacts, MPJPE).")
+def show_cmd(store, split, sequence, views, out):
+    """Look at a sequence: the object and the hand of each view, side by side.
+
+    \b
+    Example:
+      hoi show data/grab.zarr --sequence s1/mug_drink_1 --views clean,perturbed/balanced --out mug.html
+    """
+    if not out.endswith(".html"):
+        raise click.BadParameter("only .html pages so far", param_hint="--out")
+    from pipelines.viewer import build_html
+
+    res = build_html(store, split=split, sequence=sequence, views=[v.strip() for v in views.split(",") if v.strip()],
+                     out=out)
+    click.echo(f"wrote {res['path']} ({res['bytes'] / 1e6:.1f} MB, {res['frames']} frames, views: "
+               f"{', '.join(res['views'])}); open it in any browser, offline")
+
+
 # --------------------------------------------------------------------------- inspect / validate
 
 

@@ -1,0 +1,149 @@
+"""`hoi show`: render frames of one sequence of a store (views side by side) to PNG or GIF."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from hoidata.errors import StoreError
+
+HAND_RGB = {"clean": (224, 172, 140), "perturbed": (214, 160, 190), "predictions": (150, 200, 150)}
+OBJECT_RGB = (150, 170, 200)
+CONTACT_RGB = (220, 30, 30)
+CONTACT_M = 0.002  # a hand vertex closer than this to the object's mesh vertices is in contact
+
+
+def _hand_rgb(view: str):
+    return HAND_RGB.get(view.split("/", 1)[0], HAND_RGB["clean"])
+
+
+def _rows(arr, idx: np.ndarray) -> np.ndarray:
+    """``arr[idx]`` for sorted frame indices, reading one contiguous slab."""
+    if len(idx) == 0:
+        return np.asarray(arr[0:0])
+    lo, hi = int(idx.min()), int(idx.max()) + 1
+    return np.asarray(arr[lo:hi])[idx - lo]
+
+
+def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
+                  frames: list[int] | None = None, width: int = 480, height: int = 360,
+                  camera="front", fps: float = 10) -> dict:
+    """Render ``sequence`` of ``split`` in ``views`` to ``out`` (``.png`` grid or ``.gif``).
+
+    ``frames`` are indices 0..n-1 within the sequence (default: 3 evenly spaced for a PNG,
+    every frame for a GIF). A PNG has one row per frame and one column per view, each cell
+    labelled with the view, the frame and its MPJPE (mm) against the clean view; a GIF has
+    the views side by side. Hand vertices within 2 mm of the object's mesh vertices or of its
+    stored surface samples (``objects/points``) are red.
+    ``camera``: ``front``/``side``/``top`` or ``(azimuth_deg, elevation_deg)``.
+
+    Returns ``{"path", "bytes", "width", "height", "frames" (the sequence-local indices drawn),
+    "image_frames" (1 for a PNG, the GIF's frame count), "views", "sequence", "split",
+    "format", "seconds"}``.
+    """
+    from scipy.spatial import cKDTree
+
+    from hoidata import mano as hmano
+    from hoidata import render
+    from hoidata import store as st
+
+    t0 = time.perf_counter()
+    p = os.fspath(store)
+    out = os.fspath(out)
+    ext = os.path.splitext(out)[1].lower()
+    if ext not in (".png", ".gif"):
+        raise StoreError(f"{out}: output must end in .png or .gif")
+    if not views:
+        raise StoreError("no views given (e.g. clean, perturbed/<name>, predictions/<name>)")
+    g = st.open_store(p)
+    if split not in g:
+        raise StoreError(f"{p}: split {split!r}: not in the store (splits: {', '.join(st.split_groups(g))})")
+    sg = g[split]
+    names = np.array([str(x) for x in sg["sequences/name"][:]], dtype=object)
+    sequence = str(sequence)
+    hit = np.flatnonzero(names == sequence)
+    if len(hit) == 0:
+        raise StoreError(f"{p}: split {split!r}: no sequence {sequence!r} (sequences: {', '.join(names)})")
+    row = int(hit[0])
+    seq_frames = np.flatnonzero(np.asarray(sg["frame/sequence"][:]) == row)
+    n = len(seq_frames)
+    if n == 0:
+        raise StoreError(f"{p}: split {split!r}: sequence {sequence!r} has no stored frames")
+    if frames is None:
+        local = (np.linspace(0, n - 1, min(3, n)).round().astype(int) if ext == ".png" else np.arange(n))
+    else:
+        local = np.asarray(list(frames), dtype=int)
+        bad = local[(local < 0) | (local >= n)]
+        if len(bad):
+            raise StoreError(f"{p}: split {split!r}: sequence {sequence!r} has frames 0..{n - 1}; "
+                             f"got {', '.join(map(str, bad))}")
+    fidx = seq_frames[local]
+    order = np.argsort(fidx, kind="stable")
+
+    groups = {v: st.open_view(sg, v, p) for v in views}
+    paths = hmano.resolve_mano(g, None, p)
+    hand_faces = np.asarray(hmano.load_mano(paths["right"], "right").faces)
+
+    def read(arr, idx):
+        vals = _rows(arr, idx[order])
+        outv = np.empty_like(vals)
+        outv[order] = vals
+        return outv
+
+    verts = {v: read(grp["hand/verts"], fidx) for v, grp in groups.items()}
+    joints = {}
+    for v, grp in list(groups.items()) + [("clean", sg)]:
+        try:
+            joints[v] = read(grp["hand/joints"], fidx)
+        except KeyError:
+            joints[v] = None
+    obj = read(sg["frame/object"], fidx).astype(int)
+    R = read(sg["object/rotation"], fidx).astype(np.float64)
+    t = read(sg["object/translation"], fidx).astype(np.float64)
+    og = g["objects"]
+    vo, fo = np.asarray(og["mesh_vertex_offsets"][:]), np.asarray(og["mesh_face_offsets"][:])
+    mesh_v, mesh_f, trees = {}, {}, {}
+
+    def object_mesh(o: int):
+        if o not in mesh_v:
+            mesh_v[o] = np.asarray(og["mesh_vertices"][vo[o]:vo[o + 1]], dtype=np.float64)
+            mesh_f[o] = np.asarray(og["mesh_faces"][fo[o]:fo[o + 1]], dtype=np.int64)
+        return mesh_v[o], mesh_f[o]
+
+    cells, labels = [], []
+    for i in range(len(fidx)):
+        ov, of = object_mesh(int(obj[i]))
+        posed = ov @ R[i] + t[i]
+        o = int(obj[i])
+        if o not in trees:  # mesh vertices plus the stored surface samples (mesh vertices can be sparse)
+            trees[o] = np.concatenate([ov, np.asarray(og["points"][o], dtype=np.float64)])
+        tree = cKDTree(trees[o] @ R[i] + t[i])
+        row_panels, row_labels = [], []
+        for v in views:
+            hv = verts[v][i].astype(np.float64)
+            colours = np.tile(np.asarray(_hand_rgb(v), dtype=np.uint8), (len(hv), 1))
+            if np.isfinite(hv).all():
+                d, _ = tree.query(hv, distance_upper_bound=CONTACT_M)
+                colours[d < CONTACT_M] = CONTACT_RGB
+            row_panels.append([(posed, of, OBJECT_RGB, None), (hv, hand_faces, _hand_rgb(v), colours)])
+            jc, jv = joints.get("clean"), joints.get(v)
+            if jc is not None and jv is not None:
+                e = 1000 * np.linalg.norm(jv[i].astype(np.float64) - jc[i], axis=-1).mean()
+                err = f"MPJPE {e:.1f} mm"
+            else:
+                err = "MPJPE n/a"
+            row_labels.append(f"{v}  frame {int(local[i])}\n{err}")
+        cells.append(row_panels)
+        labels.append(row_labels)
+
+    if ext == ".png":
+        res = render.render_sequence_png(out, cells, labels, width=width, height=height, view=camera)
+    else:
+        res = render.render_gif(out, cells, fps=fps, labels=labels, width=width, height=height, view=camera)
+    res["image_frames"] = int(res.pop("frames", 1))
+    res.update({"frames": [int(x) for x in local],
+                "views": list(views), "sequence": str(sequence), "split": split, "format": ext[1:],
+                "seconds": round(time.perf_counter() - t0, 3)})
+    return res

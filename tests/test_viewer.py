@@ -1,0 +1,109 @@
+"""`hoi show --out FILE.html`: an offline page, checked in headless Chromium."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import struct
+import subprocess
+import zlib
+
+import numpy as np
+import pytest
+import zarr
+from click.testing import CliRunner
+
+from cli import cli
+
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def chromium() -> str:
+    """Debian's chromium; installed here when missing (root + apt), else the test is skipped."""
+    exe = shutil.which("chromium")
+    if exe:
+        return exe
+    if os.geteuid() == 0 and shutil.which("apt-get"):
+        subprocess.run(["apt-get", "update", "-qq"], capture_output=True, timeout=600)
+        subprocess.run(["apt-get", "install", "-y", "-qq", "chromium"], capture_output=True, timeout=900)
+        exe = shutil.which("chromium")
+        if exe:
+            return exe
+    pytest.skip("headless Chromium is not installed and could not be installed with apt-get (needs root and "
+                "Debian's package registry)")
+
+
+def _paeth(a: int, b: int, c: int) -> int:
+    p = a + b - c
+    pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+    return a if pa <= pb and pa <= pc else (b if pb <= pc else c)
+
+
+def png_pixels(path) -> np.ndarray:
+    """A minimal PNG decoder (8-bit RGB/RGBA, non-interlaced): enough to look at a screenshot."""
+    data = open(path, "rb").read()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    pos, idat, w = 8, b"", 0
+    while pos < len(data):
+        n, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        body = data[pos + 8:pos + 8 + n]
+        if kind == b"IHDR":
+            w, h, depth, color = struct.unpack(">IIBB", body[:10])
+            assert depth == 8 and color in (2, 6)
+            ch = 3 if color == 2 else 4
+        elif kind == b"IDAT":
+            idat += body
+        pos += 12 + n
+    raw = zlib.decompress(idat)
+    stride = w * ch
+    out = np.zeros((h, stride), np.int32)
+    prev = np.zeros(stride, np.int32)
+    for y in range(h):  # PNG filters are defined byte by byte on the row above and to the left
+        f = raw[y * (stride + 1)]
+        row = np.frombuffer(raw, np.uint8, stride, y * (stride + 1) + 1).astype(np.int32)
+        cur = np.zeros(stride, np.int32)
+        for x in range(stride):
+            a = cur[x - ch] if x >= ch else 0
+            b, c = prev[x], (prev[x - ch] if x >= ch else 0)
+            cur[x] = (row[x] + (0, a, b, (a + b) // 2, _paeth(a, b, c))[f]) & 255
+        out[y], prev = cur, cur
+    return out.reshape(h, w, ch)[..., :3].astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def page(store, tmp_path_factory):
+    d = tmp_path_factory.mktemp("show")
+    s = d / "s.zarr"
+    shutil.copytree(store, s)
+    runner = CliRunner()
+    r = runner.invoke(cli, ["baseline", str(s), "--view", "clean", "--method", "gaussian", "--splits", "test",
+                            "--quiet"])
+    assert r.exit_code == 0, r.output
+    name = str(zarr.open_group(str(s), mode="r")["test/sequences/name"][0])
+    out = d / "seq.html"
+    r = runner.invoke(cli, ["show", str(s), "--split", "test", "--sequence", name, "--views",
+                            "clean,predictions/gaussian", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def test_page_is_self_contained(page):
+    html = page.read_text()
+    assert "<script src" not in html and "http://" not in html and "https://" not in html
+    assert 'id="slider"' in html and 'id="play"' in html and "MPJPE" in html
+
+
+def test_page_runs_in_headless_chromium(page, tmp_path):
+    exe = chromium()
+    url = f"file://{page}#frame=7"
+    dom = subprocess.run([exe, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'ud'}", "--enable-logging=stderr",
+                          "--v=0", "--dump-dom", url], capture_output=True, text=True, timeout=120)
+    assert "frame 7 /" in dom.stdout, dom.stdout[-500:]  # the slider moved the view to frame 7
+    assert "Uncaught" not in dom.stderr and "CONSOLE" not in dom.stderr.replace("dbus", ""), dom.stderr[-2000:]
+    shot = tmp_path / "shot.png"
+    subprocess.run([exe, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'ud2'}", "--window-size=800,500",
+                    f"--screenshot={shot}", url], capture_output=True, timeout=120)
+    px = png_pixels(shot)[120:480:2, :760:2]  # the canvases, subsampled
+    coloured = (np.abs(px.astype(int) - px.mean(axis=-1, keepdims=True)).max(axis=-1) > 20).mean()
+    assert coloured > 0.01, coloured  # hand and object drawn (skin and blue-grey pixels), not a blank page
