@@ -64,6 +64,8 @@ def cli(ctx: click.Context, debug: bool) -> None:
       hoi train STORE --out RUN       train HST-Net (or a registered model) on a perturbed view
       hoi refine STORE --checkpoint   refine a view with a trained model + MANO post-optimisation
       hoi report STORE --table 1      the paper's tables on this store
+      hoi show STORE --sequence S     an offline HTML page, PNG grid or GIF of a sequence
+      hoi plot RUN / --eval FILE      training curves / metric bars
       hoi inspect STORE / validate    what a store holds / check it against the contract
 
     Stores are in metres; reports in mm, cm^3 and %. Run `hoi COMMAND --help` for details.
@@ -583,22 +585,62 @@ def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations
 @click.option("--views", default="clean", show_default=True,
               help="Comma-separated views, e.g. clean,perturbed/balanced,predictions/hst.")
 @click.option("--out", required=True, type=click.Path(dir_okay=False),
-              help="FILE.html: an offline interactive page (play/pause, slider, toggles, contacts, MPJPE).")
-def show_cmd(store, split, sequence, views, out):
-    """Look at a sequence: the object and the hand of each view, side by side.
+              help="FILE.html: an offline interactive page; FILE.png: a grid of chosen frames x views; "
+                   "FILE.gif: an animation (offscreen renders, no display needed).")
+@click.option("--frames", default=None, help="PNG/GIF: comma-separated frame indices within the sequence (0-based).")
+@click.option("--width", default=480, show_default=True, type=click.IntRange(64, 4096), help="PNG/GIF cell width.")
+@click.option("--height", default=360, show_default=True, type=click.IntRange(64, 4096), help="PNG/GIF cell height.")
+def show_cmd(store, split, sequence, views, out, frames, width, height):
+    """Look at a sequence: the object and the hand of each view, side by side, contacts
+    (within 2 mm) in red, per-frame MPJPE against the clean view.
 
     \b
     Example:
       hoi show data/grab.zarr --sequence s1/mug_drink_1 --views clean,perturbed/balanced --out mug.html
+      hoi show data/grab.zarr --sequence s1/mug_drink_1 --views clean,perturbed/balanced --out mug.png --frames 0,10,20
     """
-    if not out.endswith(".html"):
-        raise click.BadParameter("only .html pages so far", param_hint="--out")
-    from pipelines.viewer import build_html
+    view_list = [v.strip() for v in views.split(",") if v.strip()]
+    if out.endswith(".html"):
+        from pipelines.viewer import build_html
 
-    res = build_html(store, split=split, sequence=sequence, views=[v.strip() for v in views.split(",") if v.strip()],
-                     out=out)
-    click.echo(f"wrote {res['path']} ({res['bytes'] / 1e6:.1f} MB, {res['frames']} frames, views: "
-               f"{', '.join(res['views'])}); open it in any browser, offline")
+        res = build_html(store, split=split, sequence=sequence, views=view_list, out=out)
+        click.echo(f"wrote {res['path']} ({res['bytes'] / 1e6:.1f} MB, {res['frames']} frames, views: "
+                   f"{', '.join(res['views'])}); open it in any browser, offline")
+        return
+    if not out.endswith((".png", ".gif")):
+        raise click.BadParameter("FILE.html, FILE.png or FILE.gif", param_hint="--out")
+    from pipelines.show import show_sequence
+
+    try:
+        picked = [int(x) for x in frames.split(",")] if frames else None
+    except ValueError:
+        raise click.BadParameter(f"{frames!r}: comma-separated integers", param_hint="--frames") from None
+    res = show_sequence(store, split=split, sequence=sequence, views=view_list, out=out, frames=picked,
+                        width=width, height=height)
+    click.echo(f"wrote {res['path']} ({res['bytes'] / 1e3:.0f} KB, {res['width']}x{res['height']}, "
+               f"{res['image_frames']} image frame(s))")
+
+
+@cli.command("plot")
+@click.argument("run", required=False, type=click.Path())
+@click.option("--eval", "eval_json", default=None, type=click.Path(),
+              help="A JSON file written by `hoi eval --json` (bar chart per metric) instead of a run.")
+@click.option("--out", required=True, type=click.Path(dir_okay=False), help="PNG to write.")
+def plot_cmd(run, eval_json, out):
+    """Training and validation curves of RUN (from RUN/log.jsonl), or with --eval a bar chart
+    of the metrics per view.
+
+    \b
+    Example:
+      hoi plot runs/tiny --out curves.png
+      hoi eval data/grab.zarr --json > eval.json && hoi plot --eval eval.json --out eval.png
+    """
+    from pipelines.plot import plot_eval, plot_run
+
+    if bool(run) == bool(eval_json):
+        raise click.UsageError("give a RUN folder or --eval FILE (one of them)")
+    res = plot_eval(eval_json, out) if eval_json else plot_run(run, out)
+    click.echo(f"wrote {res['path']} ({res['width']}x{res['height']})")
 
 
 # --------------------------------------------------------------------------- inspect / validate
