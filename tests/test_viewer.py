@@ -107,3 +107,24 @@ def test_page_runs_in_headless_chromium(page, tmp_path):
     px = png_pixels(shot)[120:480:2, :760:2]  # the canvases, subsampled
     coloured = (np.abs(px.astype(int) - px.mean(axis=-1, keepdims=True)).max(axis=-1) > 20).mean()
     assert coloured > 0.01, coloured  # hand and object drawn (skin and blue-grey pixels), not a blank page
+
+
+def test_show_png_and_plot_through_the_cli(store, tmp_path):
+    import json
+
+    name = str(zarr.open_group(str(store), mode="r")["test/sequences/name"][0])
+    runner = CliRunner()
+    r = runner.invoke(cli, ["show", str(store), "--sequence", name, "--out", str(tmp_path / "s.png"), "--frames",
+                            "0,5", "--width", "160", "--height", "120"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "s.png").stat().st_size > 2000 and "320" not in r.output.split("(")[0]
+    r = runner.invoke(cli, ["show", str(store), "--sequence", "s9/nope_1", "--out", str(tmp_path / "x.png")])
+    assert r.exit_code != 0 and "nope" in r.output and "Traceback" not in r.output
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "log.jsonl").write_text("".join(json.dumps(d) + "\n" for d in (
+        {"step": 1, "loss": 1.0, "lr": 3e-4, "windows_per_s": 2.0}, {"step": 2, "loss": 0.5, "lr": 3e-4, "windows_per_s": 2.0},
+        {"step": 2, "val_mpjpe_mm": 12.0, "val_mpvpe_mm": 11.0})))
+    r = runner.invoke(cli, ["plot", str(tmp_path / "run"), "--out", str(tmp_path / "c.png")])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(cli, ["plot", "--out", str(tmp_path / "c.png")])
+    assert r.exit_code != 0 and "RUN" in r.output
