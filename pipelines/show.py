@@ -12,7 +12,7 @@ from hoidata.errors import StoreError
 HAND_RGB = {"clean": (224, 172, 140), "perturbed": (214, 160, 190), "predictions": (150, 200, 150)}
 OBJECT_RGB = (150, 170, 200)
 CONTACT_RGB = (220, 30, 30)
-CONTACT_M = 0.002  # a hand vertex closer than this to the object's mesh vertices is in contact
+CONTACT_M = 0.002  # a hand vertex whose signed distance to the object's mesh is within this is in contact
 
 
 def _hand_rgb(view: str):
@@ -43,7 +43,7 @@ def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
     "image_frames" (1 for a PNG, the GIF's frame count), "views", "sequence", "split",
     "format", "seconds"}``.
     """
-    from scipy.spatial import cKDTree
+    from hoidata.metrics import contact_masks
 
     from hoidata import mano as hmano
     from hoidata import render
@@ -104,7 +104,7 @@ def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
     t = read(sg["object/translation"], fidx).astype(np.float64)
     og = g["objects"]
     vo, fo = np.asarray(og["mesh_vertex_offsets"][:]), np.asarray(og["mesh_face_offsets"][:])
-    mesh_v, mesh_f, trees = {}, {}, {}
+    mesh_v, mesh_f = {}, {}
 
     def object_mesh(o: int):
         if o not in mesh_v:
@@ -116,17 +116,12 @@ def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
     for i in range(len(fidx)):
         ov, of = object_mesh(int(obj[i]))
         posed = ov @ R[i] + t[i]
-        o = int(obj[i])
-        if o not in trees:  # mesh vertices plus the stored surface samples (mesh vertices can be sparse)
-            trees[o] = np.concatenate([ov, np.asarray(og["points"][o], dtype=np.float64)])
-        tree = cKDTree(trees[o] @ R[i] + t[i])
         row_panels, row_labels = [], []
         for v in views:
             hv = verts[v][i].astype(np.float64)
             colours = np.tile(np.asarray(_hand_rgb(v), dtype=np.uint8), (len(hv), 1))
-            if np.isfinite(hv).all():
-                d, _ = tree.query(hv, distance_upper_bound=CONTACT_M)
-                colours[d < CONTACT_M] = CONTACT_RGB
+            if np.isfinite(hv).all():  # signed distance to the mesh within +-2 mm (as C-IoU; structures cached)
+                colours[contact_masks(hv[None], ov, of, CONTACT_M, R[i][None], t[i][None])[0]] = CONTACT_RGB
             row_panels.append([(posed, of, OBJECT_RGB, None), (hv, hand_faces, _hand_rgb(v), colours)])
             jc, jv = joints.get("clean"), joints.get(v)
             if jc is not None and jv is not None:

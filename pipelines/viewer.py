@@ -2,11 +2,12 @@
 
 The page embeds everything (no CDN, no network): the object's mesh in its local frame and
 its pose per frame, each view's hand vertices per frame (int16, 0.05 mm steps around the
-sequence's mean, base64), the MANO faces, the contact flags (signed distance within
-2 mm, approximated by the distance to the posed object's surface samples) and each view's
+sequence's mean, base64), the MANO faces, the contact flags (signed distance to the
+object's mesh within +-2 mm, as C-IoU counts contact) and each view's
 per-frame MPJPE against the clean view. A small canvas renderer (orthographic camera,
 painter's algorithm, Lambert shading) draws the views side by side, with play/pause, a
-frame slider and per-view toggles. ``#frame=N`` in the URL opens frame N (used by tests).
+frame slider and per-view toggles. ``#frame=N`` in the URL opens frame N; ``#slide=N``
+moves the slider to N through its own input event (both used by the tests).
 """
 
 from __future__ import annotations
@@ -16,11 +17,9 @@ import json
 import os
 
 import numpy as np
-from scipy.spatial import cKDTree
-
 from hoidata import store as st
 from hoidata.errors import StoreError
-from hoidata.geometry import to_local
+from hoidata.metrics import contact_masks
 from hoidata.mano import load_mano, resolve_mano
 
 QUANTUM = 5e-5  # metres per int16 step: +-1.6 m around the sequence's mean
@@ -60,7 +59,6 @@ def build_html(path: str | os.PathLike, *, split: str, sequence: str, views: lis
     t = sg["object/translation"].get_orthogonal_selection((frames,)).astype(np.float32)
     faces = load_mano(resolve_mano(g, None, p)["right"], "right").faces.astype(np.int32)
     clean_j = sg["hand/joints"].get_orthogonal_selection((frames,))
-    tree = cKDTree(g["objects/points"][o].astype(np.float64))
     centre = sg["hand/verts"].get_orthogonal_selection((frames,)).reshape(-1, 3).mean(axis=0).astype(np.float32)
     payload = {"views": [], "frames": int(len(frames)), "quantum": QUANTUM, "centre": centre.tolist(),
                "objV": _b64(ov), "objF": _b64(of), "R": _b64(R), "t": _b64(t - centre),
@@ -70,8 +68,8 @@ def build_html(path: str | os.PathLike, *, split: str, sequence: str, views: lis
         vg = groups[v]
         verts = vg["hand/verts"].get_orthogonal_selection((frames,)).astype(np.float64)
         q = np.clip(np.round((verts - centre) / QUANTUM), -32767, 32767).astype(np.int16)
-        d, _ = tree.query(to_local(verts, R.astype(np.float64), t.astype(np.float64)).reshape(-1, 3))
-        contact = (d.reshape(len(frames), -1) < contact_mm / 1000.0).astype(np.uint8)
+        contact = contact_masks(verts, ov.astype(np.float64), of.astype(np.int64), contact_mm / 1000.0,
+                                R.astype(np.float64), t.astype(np.float64)).astype(np.uint8)
         err = np.linalg.norm(vg["hand/joints"].get_orthogonal_selection((frames,)) - clean_j, axis=-1).mean(-1) * 1000
         payload["views"].append({"name": v, "verts": _b64(q), "contact": _b64(np.packbits(contact, axis=1)),
                                  "mpjpe": [round(float(e), 2) for e in err]})
@@ -165,5 +163,7 @@ V.forEach(v => { const l = document.createElement("label"); const c = document.c
   l.appendChild(c); l.appendChild(document.createTextNode(" " + v.name + " ")); tg.appendChild(l); });
 const m = /frame=(\d+)/.exec(location.hash); if (m) { frame = Math.min(NF - 1, +m[1]); slider.value = frame; }
 draw();
+const sl = /slide=(\d+)/.exec(location.hash);
+if (sl) { slider.value = sl[1]; slider.dispatchEvent(new Event("input")); }
 </script></body></html>
 """

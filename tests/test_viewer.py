@@ -96,10 +96,11 @@ def test_page_is_self_contained(page):
 
 def test_page_runs_in_headless_chromium(page, tmp_path):
     exe = chromium()
-    url = f"file://{page}#frame=7"
     dom = subprocess.run([exe, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'ud'}", "--enable-logging=stderr",
-                          "--v=0", "--dump-dom", url], capture_output=True, text=True, timeout=120)
-    assert "frame 7 /" in dom.stdout, dom.stdout[-500:]  # the slider moved the view to frame 7
+                          "--v=0", "--dump-dom", f"file://{page}#slide=7"], capture_output=True, text=True, timeout=120)
+    # an input event on the slider (the handler a user's drag fires) moved the view to frame 7
+    assert "frame 7 /" in dom.stdout and "MPJPE" in dom.stdout, dom.stdout[-500:]
+    url = f"file://{page}#frame=7"
     assert "Uncaught" not in dom.stderr and "CONSOLE" not in dom.stderr.replace("dbus", ""), dom.stderr[-2000:]
     shot = tmp_path / "shot.png"
     subprocess.run([exe, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'ud2'}", "--window-size=800,500",
