@@ -395,6 +395,7 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
     ledger["skipped"] = [s for s in ledger["skipped"] if s["file_index"] < resume_from]
     ledger["files_done"] = resume_from
     writers = {}
+    rows = {split: sum(1 for r in sd["records"] if r["n"] > 0) for split, sd in ledger["splits"].items()}
     for split, sd in ledger["splits"].items():
         start = sd["records"][-1]["offset"] + sd["records"][-1]["n"] if sd["records"] else 0
         writers[split] = SplitWriter(group[split], st.frame_specs(plan.pose_dim), params.chunk, flushed=sd["flushed"],
@@ -431,7 +432,8 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
                 for hf in result:
                     for k, v in hf.counts.items():
                         counts[k] = counts.get(k, 0) + v
-                    row = sum(1 for r in sd["records"] if r["n"] > 0)
+                    row = rows[split]  # sequences-table row of this hand's frames (if it keeps any)
+                    rows[split] += 1 if hf.n else 0
                     rec = {"file_index": i, "n": hf.n, "clips": hf.clips, "meta": hf.meta, "row": row,
                            "offset": writers[split].total}
                     if hf.n:
