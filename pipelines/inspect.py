@@ -28,6 +28,7 @@ def inspect_store(path: str | os.PathLike) -> dict:
     info: dict = {"store": p, "schema": attrs.get("schema"), "complete": bool(attrs.get("complete")),
                   "dataset": attrs.get("dataset"), "created_by": attrs.get("created_by"),
                   "source": attrs.get("source"), "fps": attrs.get("fps"), "mano": attrs.get("mano"),
+                  "coordinate_frame": attrs.get("coordinate_frame"),
                   "prepare": attrs.get("prepare"), "skipped": attrs.get("skipped", []), "splits": {}}
     if "objects" in group:
         obj = group["objects"]
@@ -71,6 +72,8 @@ def format_inspect(info: dict) -> str:
     lines = [f"store {info['store']}  schema {info['schema']}  dataset {info['dataset']}  "
              f"{'complete' if info['complete'] else 'INCOMPLETE'}",
              f"  made by {info['created_by']} from {info['source']}  fps {info['fps']}"]
+    if info.get("coordinate_frame"):
+        lines.append(f"  world: {info['coordinate_frame']}")
     prep = info.get("prepare") or {}
     if prep:
         keys = ("step", "hands", "max_distance", "points", "window", "stride", "seed", "chunk")
