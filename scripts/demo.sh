@@ -25,5 +25,12 @@ echo "== 7. refine the test split and regenerate Table 1 (smoke run: tiny model,
 $HOI refine "$OUT/grab.zarr" --checkpoint "$OUT/runs/tiny/best.pt" --view perturbed/balanced --name tiny \
     --iterations 60 --overwrite --quiet
 $HOI report "$OUT/grab.zarr" --table 1 --checkpoint "$OUT/runs/tiny/best.pt" --iterations 60 --smoke
+echo "== 8. look at a test sequence: an offline HTML page and a PNG grid"
+SEQ=$(.venv/bin/python -c "import sys, zarr; print(zarr.open_group(sys.argv[1], mode='r')['test/sequences/name'][0])" "$OUT/grab.zarr")
+$HOI show "$OUT/grab.zarr" --sequence "$SEQ" --views clean,perturbed/balanced,predictions/tiny --out "$OUT/sequence.html"
+$HOI show "$OUT/grab.zarr" --sequence "$SEQ" --views clean,perturbed/balanced,predictions/tiny --out "$OUT/sequence.png" \
+    --frames 5,25,45 --width 320 --height 240
+$HOI plot "$OUT/runs/tiny" --out "$OUT/runs/tiny/curves.png"
 echo
-echo "demo output: $OUT/ (grab-synth/ = source files, grab.zarr = the store, runs/tiny = the training run)"
+echo "demo output: $OUT/ (grab-synth/ = source files, grab.zarr = the store, runs/tiny = the training run,"
+echo "  sequence.html / sequence.png = a test sequence, clean vs perturbed vs refined)"
