@@ -387,3 +387,13 @@ def resolve_mano(group, mano: str | os.PathLike | None, store_path: str) -> dict
             raise InputError(model.path, "sha256", f"differs from the model the store was prepared with ({sha[:12]}...)")
         out[side] = model.path
     return out
+
+
+def store_joint_regressor(group, mano: str | os.PathLike | None, store_path: str) -> np.ndarray:
+    """(16, 778) dense float32 joint regressor of the store's right-hand MANO model.
+
+    The same for both sides (the left model is the mirror of the right, vertex for vertex).
+    """
+    paths = resolve_mano(group, mano, store_path)
+    model = load_mano(paths.get("right") or next(iter(paths.values())), "right")
+    return np.asarray(model.arrays["J_regressor"].todense(), dtype=np.float32)

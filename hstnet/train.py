@@ -70,13 +70,9 @@ def _device(name: str) -> torch.device:
 
 def joint_regressor(store_path: str, mano: str | None = None) -> torch.Tensor:
     """(16, 778) dense MANO joint regressor of the store's model (for validation MPJPE)."""
-    from hoidata.mano import load_mano
-    from hoidata.mano import resolve_mano
+    from hoidata.mano import store_joint_regressor
 
-    group = st.open_store(store_path)
-    paths = resolve_mano(group, mano, store_path)
-    model = load_mano(paths.get("right") or next(iter(paths.values())), "right")
-    return torch.tensor(np.asarray(model.arrays["J_regressor"].todense()), dtype=torch.float32)
+    return torch.from_numpy(store_joint_regressor(st.open_store(store_path), mano, store_path))
 
 
 def joints_from_verts(verts: torch.Tensor, regressor: torch.Tensor) -> torch.Tensor:

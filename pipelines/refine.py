@@ -11,13 +11,12 @@ import os
 import time
 
 import numpy as np
-import torch
 
 from hoidata import __version__
 from hoidata import store as st
 from hoidata.errors import StoreError
 from hoidata.features import ANCHORS
-from hoidata.mano import TIP_VERTEX_IDS, ManoLayer, load_mano, resolve_mano
+from hoidata.mano import TIP_VERTEX_IDS, ManoLayer, load_mano, resolve_mano, store_joint_regressor
 from hoidata.progress import progress_bar
 from hoidata.safe_pickle import sha256_file
 from hstnet.postopt import PostOptConfig, fit_clip
@@ -67,8 +66,7 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
         use_pca, comps, flat = layer_config(sg)
         for side, mp in resolve_mano(group, mano, p).items():
             layers[side] = ManoLayer(load_mano(mp, side), use_pca=use_pca, num_pca_comps=comps, flat_hand_mean=flat)
-    regressor = torch.tensor(np.asarray(load_mano(resolve_mano(group, mano, p).get("right"), "right")
-                                        .arrays["J_regressor"].todense()), dtype=torch.float32).numpy()
+    regressor = store_joint_regressor(group, mano, p)
     centroids = group["objects/points"][:].astype(np.float64).mean(axis=1)
     has_params = "hand/params/hand_pose" in src
     cs, cl = sg["clips/start"][:], sg["clips/length"][:]

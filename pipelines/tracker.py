@@ -36,7 +36,7 @@ from hoidata.errors import InputError, StoreError
 from hoidata.features import object_tree
 from hoidata.geometry import mirror_points
 from hoidata.grab import load_npz
-from hoidata.mano import TIP_VERTEX_IDS, ManoLayer, load_mano, resolve_mano
+from hoidata.mano import TIP_VERTEX_IDS, ManoLayer, load_mano, resolve_mano, store_joint_regressor
 from hoidata.views import features_for_frames
 
 from .perturb import layer_config
@@ -85,8 +85,7 @@ def import_tracker(path: str | os.PathLike, sources: list[str | os.PathLike], *,
     use_pca, comps, flat = layer_config(sg)
     mano_paths = resolve_mano(group, mano, p)
     layers: dict[str, ManoLayer] = {}
-    reg = np.asarray(load_mano(mano_paths.get("right") or next(iter(mano_paths.values())), "right")
-                     .arrays["J_regressor"].todense())
+    reg = store_joint_regressor(group, mano, p)
     for f in files:
         src = str(f)
         d = load_npz(f)

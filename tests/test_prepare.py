@@ -117,8 +117,7 @@ def expected_frames(grab_root, store_group, smplx_layers, name, hand, step=4, ma
     mirrored = store_group["objects/mirrored"][:]
     o = [i for i in range(len(names)) if names[i] == raw["obj_name"] and not mirrored[i]][0]
     pts = store_group["objects/points"][o].astype(np.float64)
-    if hand == "left":
-        pts = pts  # distances are mirror-invariant: use the unmirrored hand and object
+    # distances are mirror-invariant: the unmirrored hand against the unmirrored object
     world = np.einsum("pi,nij->npj", pts, R) + t[:, None]
     wrist = v[:, WRIST].mean(axis=1)
     d = np.sqrt(((world - wrist[:, None]) ** 2).sum(-1)).min(axis=1)
