@@ -7,7 +7,8 @@ Prints, on the same cores:
   (``workers`` processes), as source frames/s;
 - the whole prepare (``workers`` dask workers), as source frames/s and its ratio to the
   read floor (target: within 1.25x, and >= 3,000 source frames/s on 2 cores);
-- per stage on ``--sample`` files in one process: read, MANO, features, write;
+- per stage on ``--sample`` files in one process: read, MANO, features, write, and the
+  features with the KD-tree alone (the baseline the Delaunay walk replaced);
 - peak memory of an in-process prepare on half the subjects and on all of them (flat
   memory: the two should match);
 - bytes per stored frame on disk, next to TOCH's layout (about 330 KB per frame per copy).
@@ -52,6 +53,7 @@ def read_floor(files: list[str], workers: int) -> tuple[float, int]:
 def stages(root: Path, files: list[Path]) -> dict:
     import zarr
 
+    from hoidata import nearest
     from hoidata import store as st
     from hoidata.clean_view import ProtocolParams
     from hoidata.features import closest_point_features, object_tree
@@ -65,7 +67,7 @@ def stages(root: Path, files: list[Path]) -> dict:
     torch.set_num_threads(1)
     g = GrabRoot(root, root, "root")
     layer = ManoLayer(load_mano(root / "mano", "right"))
-    t = {"read": 0.0, "mano": 0.0, "features": 0.0, "write": 0.0}
+    t = {"read": 0.0, "mano": 0.0, "features": 0.0, "write": 0.0, "features_kd": 0.0}
     frames = 0
     tmp = tempfile.mkdtemp()
     grp = zarr.open_group(os.path.join(tmp, "s.zarr"), mode="w")
@@ -87,10 +89,17 @@ def stages(root: Path, files: list[Path]) -> dict:
         pts, _ = sample_surface(mesh.vertices, mesh.faces, 8000, 0)
         from hoidata.geometry import rodrigues
 
+        R, tr = rodrigues(seq.object_rotvec[idx]), seq.object_transl[idx]
         t0 = time.perf_counter()
-        off, ind = closest_point_features(v, rodrigues(seq.object_rotvec[idx]), seq.object_transl[idx],
-                                          object_tree(pts.astype(np.float32)))
-        t["features"] += time.perf_counter() - t0
+        off, ind = closest_point_features(v, R, tr, object_tree(pts.astype(np.float32)))
+        t["features"] += time.perf_counter() - t0  # includes each object's triangulation, once
+        # the baseline, same frames: the KD-tree alone (hoidata.nearest's walk switched off)
+        walk_from, nearest.MIN_WALK_QUERIES = nearest.MIN_WALK_QUERIES, 1 << 62
+        t0 = time.perf_counter()
+        _, ind_kd = closest_point_features(v, R, tr, nearest.ObjectIndex(pts.astype(np.float32)))
+        t["features_kd"] += time.perf_counter() - t0
+        nearest.MIN_WALK_QUERIES = walk_from
+        assert np.array_equal(ind, ind_kd), "walk and KD-tree disagree"
         t0 = time.perf_counter()
         w.append({"hand/verts": v, "features/closest_offset": off, "features/closest_index": ind})
         w.flush()
@@ -159,8 +168,11 @@ def main() -> None:
     st_ = stages(root, [Path(f) for f in files[: args.sample]])
     n = st_.pop("frames")
     print(f"stages, one process, {args.sample} files ({n:,} source frames, right hand):")
+    kd = st_.pop("features_kd")
     for k, v in st_.items():
         print(f"  {k:<9} {v:7.2f} s   {n / max(v, 1e-9):>10,.0f} source frames/s")
+    print(f"  features with the KD-tree alone (baseline, same frames): {kd:.2f} s, "
+          f"{n / max(kd, 1e-9):,.0f} source frames/s; the Delaunay walk is {kd / max(st_['features'], 1e-9):.1f}x faster")
 
     if not args.skip_memory:
         subs = sorted({Path(f).parent.name for f in files}, key=lambda s: int(s[1:]))

@@ -1,64 +1,32 @@
 """The hand-centric representation: per hand vertex, the offset to the nearest object point.
 
 ``c_i = o_hat - h_i`` where ``o_hat`` is the posed object point nearest to hand vertex
-``h_i`` (the paper's Eq. 1). The KD-tree is built once per object in its local frame;
-hand vertices of all frames are mapped into that frame and queried in one call, so
-there is no per-frame tree and no per-frame Python loop.
+``h_i`` (the paper's Eq. 1). The index (:class:`~hoidata.nearest.ObjectIndex`: a KD-tree
+and a Delaunay walk) is built once per object in its local frame; hand vertices of all
+frames are mapped into that frame and queried in one call, so there is no per-frame
+tree and no per-frame Python loop.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .geometry import to_local
+from .nearest import ObjectIndex, query_nearest, spatial_order  # noqa: F401  (re-exported)
 
 
-def _spread_bits(x: np.ndarray) -> np.ndarray:
-    x = (x | (x << np.uint64(16))) & np.uint64(0x030000FF)
-    x = (x | (x << np.uint64(8))) & np.uint64(0x0300F00F)
-    x = (x | (x << np.uint64(4))) & np.uint64(0x030C30C3)
-    return (x | (x << np.uint64(2))) & np.uint64(0x09249249)
-
-
-def spatial_order(points: np.ndarray, cell: float = 0.005) -> np.ndarray:
-    """A permutation putting ``(M, 3)`` points in Morton (Z-curve) order of ``cell``-sized voxels.
-
-    Querying a KD-tree in this order keeps consecutive queries near each other, so the
-    tree's nodes stay in cache: about 2x faster than the mesh's vertex order, same answers.
-    """
-    k = np.floor((points - points.min(axis=0)) / cell).astype(np.int64).clip(0, 1023).astype(np.uint64)
-    code = _spread_bits(k[:, 0]) | (_spread_bits(k[:, 1]) << np.uint64(1)) | (_spread_bits(k[:, 2]) << np.uint64(2))
-    return np.argsort(code, kind="stable")
-
-
-def query_nearest(tree: cKDTree, points: np.ndarray, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Exact nearest neighbours of ``(M, 3)`` points, queried in spatial order: ``(dist, index)``."""
-    if len(points) == 0:
-        return np.zeros(0), np.zeros(0, np.int64)
-    order = spatial_order(points)
-    d, i = tree.query(points[order], k=1, workers=workers)
-    dist = np.empty_like(d)
-    idx = np.empty_like(i)
-    dist[order], idx[order] = d, i
-    return dist, idx
-
-
-def object_tree(points: np.ndarray) -> cKDTree:
-    """KD-tree over an object's local points ``(P, 3)``.
-
-    Leaves of 32 points: hand vertices are often centimetres from the surface, where a
-    query visits many leaves; larger leaves measured ~15 % faster than scipy's default 16.
-    """
-    return cKDTree(np.asarray(points, dtype=np.float64), leafsize=32)
+def object_tree(points: np.ndarray) -> ObjectIndex:
+    """The exact nearest-point index of an object's local points ``(P, 3)``: a KD-tree, and
+    for large batches of frames the Delaunay walk (:mod:`hoidata.nearest`)."""
+    return ObjectIndex(points)
 
 
 def object_trees(points):
     """``tree_of(o)``: the :func:`object_tree` of ``points[o]`` (e.g. a store's ``objects/points``),
     built the first time entry ``o`` is asked for and kept."""
-    trees: dict[int, cKDTree] = {}
+    trees: dict[int, ObjectIndex] = {}
 
-    def tree_of(o: int) -> cKDTree:
+    def tree_of(o: int) -> ObjectIndex:
         if o not in trees:
             trees[o] = object_tree(points[o])
         return trees[o]
@@ -67,7 +35,7 @@ def object_trees(points):
 
 
 def closest_point_features(hand_verts: np.ndarray, rotation: np.ndarray, translation: np.ndarray,
-                           tree: cKDTree, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
+                           tree: ObjectIndex, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Closest-object-point features of N frames of one object.
 
     Parameters
@@ -85,8 +53,7 @@ def closest_point_features(hand_verts: np.ndarray, rotation: np.ndarray, transla
     n, v, _ = hv.shape
     R = np.asarray(rotation, dtype=np.float64)
     local = to_local(hv, R, np.asarray(translation, dtype=np.float64))
-    _, idx = query_nearest(tree, local.reshape(-1, 3), workers=workers)
-    idx = idx.reshape(n, v)
+    _, idx = tree.nearest_frames(local, workers=workers)
     offset_local = tree.data[idx] - local
     # a displacement maps with R alone: (p @ R + t) - (l @ R + t) = (p - l) @ R
     offset = np.einsum("nvi,nij->nvj", offset_local, R)
@@ -94,12 +61,12 @@ def closest_point_features(hand_verts: np.ndarray, rotation: np.ndarray, transla
 
 
 def nearest_point_distance(points_world: np.ndarray, rotation: np.ndarray, translation: np.ndarray,
-                           tree: cKDTree, workers: int = 1) -> np.ndarray:
+                           tree: ObjectIndex, workers: int = 1) -> np.ndarray:
     """Distance from each of ``(N, K, 3)`` world points to the nearest object point: ``(N, K)`` metres."""
     local = to_local(np.asarray(points_world, dtype=np.float64), np.asarray(rotation, np.float64),
                      np.asarray(translation, np.float64))
-    d, _ = query_nearest(tree, local.reshape(-1, 3), workers=workers)
-    return d.reshape(local.shape[:2])
+    d, _ = tree.nearest_frames(local, workers=workers)
+    return d
 
 
 #: The paper's alternative anchors (Tab. 3) and the store array each one fills.

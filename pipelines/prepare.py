@@ -360,11 +360,14 @@ def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os
 
 
 def _warm_worker(_: int) -> bool:
-    """Import what a prepare task needs, once per worker process (the result is unused)."""
+    """Import and compile what a prepare task needs, once per worker process (the result is unused)."""
     import smplx  # noqa: F401
     import torch  # noqa: F401
 
+    from hoidata.nearest import warm_walk
+
     keep_large_allocations()
+    warm_walk()  # the features' compiled nearest-point walk
     return True
 
 
