@@ -15,6 +15,9 @@ Motion Reconstruction"):
   (Eqs. 4-5); ``short-long`` and ``long-only`` are the Tab. 4 ablations.
 - :class:`ReconstructionDecoder` - the frame feature repeated per vertex, concatenated
   with R, four shared PointNet-style MLP blocks down to 16, a linear layer to 3.
+- :class:`MixGate` (CPU presets, not in the paper) - per window, how much to smooth:
+  the weights of the low-pass tracks and the window mean the correction is added to
+  (``base_mix``, docs/hstnet.md).
 
 Input: the hand-centric representation R = (closest-point offset c_i, perturbed vertex
 h_i) of each frame (Eq. 1), in a normalised frame: centred per window on the mean of
@@ -61,6 +64,7 @@ class HSTNetConfig:
     residual: bool = True
     base_sigma: float = 0.0                # frames; > 0: the residual is added to a Gaussian low-pass of the input
     decoder_lowpass: tuple = ()            # frames; per sigma, the decoder also reads (low-passed h_i - h_i)
+    base_mix: bool = False                 # True: the base is a learned mix of those low-passes and the window mean
     scale: float = 0.1                     # metres per normalised unit
     frame: str = "window"                  # window: centred per window; object: each frame in the object's frame
     norm: bool = True                      # LayerNorm in the shared point MLPs
@@ -82,10 +86,10 @@ PRESETS = {
     "paper": HSTNetConfig(),
     "tiny": HSTNetConfig(spatial_dims=(16, 32, 64, 64), neighbours=8, grouping="template", d_model=64, heads=4,
                          ff=128, layers=2, decoder_dims=(64, 32, 16, 16), dropout=0.0, norm=False, frame="object",
-                         base_sigma=4.0, decoder_lowpass=(1.0, 2.0, 4.0, 8.0)),
+                         base_sigma=4.0, decoder_lowpass=(1.0, 2.0, 4.0, 8.0), base_mix=True),
     "small": HSTNetConfig(spatial_dims=(32, 64, 128, 128), neighbours=12, grouping="template", d_model=128,
                           heads=8, ff=512, layers=3, decoder_dims=(128, 64, 32, 16), dropout=0.05, norm=False,
-                          frame="object", base_sigma=4.0, decoder_lowpass=(1.0, 2.0, 4.0, 8.0)),
+                          frame="object", base_sigma=4.0, decoder_lowpass=(1.0, 2.0, 4.0, 8.0), base_mix=True),
 }
 
 
@@ -291,21 +295,43 @@ class HierarchicalTemporalEncoder(nn.Module):
 class ReconstructionDecoder(nn.Module):
     """Concat(frame feature repeated per vertex, R) -> shared MLP blocks down to 16 -> linear to 3."""
 
-    def __init__(self, cfg: HSTNetConfig, in_dim: int):
+    def __init__(self, cfg: HSTNetConfig, in_dim: int, out_dim: int = 3):
         super().__init__()
         self.mlp = mlp([cfg.d_model + in_dim] + list(cfg.decoder_dims), cfg.norm)
-        self.head = nn.Linear(cfg.decoder_dims[-1], 3)
+        self.head = nn.Linear(cfg.decoder_dims[-1], out_dim)
         nn.init.zeros_(self.head.weight)  # start as the identity refinement when residual
         nn.init.zeros_(self.head.bias)
 
     def forward(self, s: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
-        # s (B, T, d), r (B, T, V, C) -> (B, T, V, 3)
+        # s (B, T, d), r (B, T, V, C) -> (B, T, V, out_dim)
         # The first layer applied to concat(s repeated per vertex, r) equals W_s s + W_r r + b:
         # computed that way the (B, T, V, d + C) concatenation is never built (same weights).
         first, rest = self.mlp[0], self.mlp[1:]
         d = s.shape[-1]
         h = F.linear(r, first.weight[:, d:]) + F.linear(s, first.weight[:, :d], first.bias)[:, :, None, :]
         return self.head(rest(h))
+
+
+class MixGate(nn.Module):
+    """Per window, how much to smooth: logits over the candidate tracks from how far each
+    low-pass departs from the window mean (mean over frames and vertices, in cm, and its
+    log). A still hand's low-passes all sit on its mean (only noise is left), a moving
+    hand's do not; a small MLP on these few numbers tells the two apart far sooner than
+    the per-vertex decoder learns it (docs/hstnet.md)."""
+
+    def __init__(self, n_lowpass: int, n_tracks: int, to_cm: float, hidden: int = 32):
+        super().__init__()
+        self.to_cm = to_cm  # normalised units -> cm
+        self.mlp = nn.Sequential(nn.Linear(2 * n_lowpass, hidden), nn.ReLU(), nn.Linear(hidden, n_tracks))
+        nn.init.zeros_(self.mlp[-1].weight)
+        nn.init.zeros_(self.mlp[-1].bias)
+
+    def forward(self, tracks: list[torch.Tensor]) -> torch.Tensor:
+        # tracks: the low-passes then the window mean, each (B, T, V, 3) in normalised units
+        mean = tracks[-1]
+        spread = torch.stack([(tr - mean).norm(dim=-1).mean(dim=(1, 2)) for tr in tracks[:-1]], dim=-1)
+        spread = spread * self.to_cm
+        return self.mlp(torch.cat([spread, spread.clamp_min(1e-4).log()], dim=-1))  # (B, K)
 
 
 def gaussian_lowpass(x: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -335,7 +361,13 @@ class HSTNet(nn.Module):
             raise ValueError(f"spatial must be hierarchical or pointnet, got {cfg.spatial!r}")
         self.spatial = enc(cfg, in_dim, template)
         self.temporal = HierarchicalTemporalEncoder(cfg)
-        self.decoder = ReconstructionDecoder(cfg, in_dim + 3 * len(cfg.decoder_lowpass))
+        if cfg.base_mix and not (cfg.residual and cfg.decoder_lowpass):
+            raise ValueError("base_mix needs residual=True and at least one decoder_lowpass sigma")
+        n_low = len(cfg.decoder_lowpass) + (1 if cfg.base_mix else 0)   # + the window mean
+        # with base_mix the head also gives one mixing logit per candidate base
+        self.decoder = ReconstructionDecoder(cfg, in_dim + 3 * n_low, 3 + (n_low if cfg.base_mix else 0))
+        if cfg.base_mix:
+            self.mix_gate = MixGate(len(cfg.decoder_lowpass), n_low, cfg.scale / 0.01)
 
     #: forward() also takes the object's per-frame pose (see :func:`run_model`)
     uses_object_pose = True
@@ -375,12 +407,22 @@ class HSTNet(nn.Module):
         s = self.temporal(s)
         # each low-pass once: the base is usually one of the decoder's scales too
         low = {sg: gaussian_lowpass(x, sg) for sg in {*self.cfg.decoder_lowpass, self.cfg.base_sigma} if sg > 0}
-        if self.cfg.decoder_lowpass:
+        tracks = [low[sg] for sg in self.cfg.decoder_lowpass]
+        if self.cfg.base_mix:
+            tracks.append(x.mean(dim=1, keepdim=True).expand_as(x))   # the window mean: a still hand's best estimate
+        if tracks:
             # multi-scale temporal context per vertex: how far each vertex is from its own
             # low-passed track, in units of 1 cm (the size of the noise it has to undo)
-            r = torch.cat([r] + [(low[sg] - x) * (self.cfg.scale / 0.01) for sg in self.cfg.decoder_lowpass], dim=-1)
+            r = torch.cat([r] + [(tr - x) * (self.cfg.scale / 0.01) for tr in tracks], dim=-1)
         out = self.decoder(s, r)
-        if self.cfg.residual:
+        if self.cfg.base_mix:
+            # how much to smooth: a softmax over the candidate tracks, from the window's
+            # motion (MixGate) plus a per-vertex, per-frame term from the decoder (both
+            # zero-initialised: an even mix to start), see docs/hstnet.md
+            logits = out[..., 3:] + self.mix_gate(tracks)[:, None, None, :]
+            w = torch.softmax(logits, dim=-1)
+            out = out[..., :3] + (torch.stack(tracks, dim=-1) * w[..., None, :]).sum(dim=-1)
+        elif self.cfg.residual:
             # the correction is added to the input, or (base_sigma > 0) to its temporal
             # low-pass: see docs/hstnet.md, "What the decoder's output is relative to"
             out = out + (low[self.cfg.base_sigma] if self.cfg.base_sigma > 0 else x)

@@ -84,8 +84,10 @@ def test_shapes_through_every_block(name, template):
         s2 = net.temporal(s.reshape(b, t, -1))
         assert s2.shape == (b, t, cfg.d_model)
         lows = [gaussian_lowpass(xn, sg) - xn for sg in cfg.decoder_lowpass]
+        if cfg.base_mix:  # the window mean is one more track; the head adds a logit per track
+            lows.append(xn.mean(dim=1, keepdim=True) - xn)
         out = net.decoder(s2, torch.cat([r] + lows, -1))
-        assert out.shape == (b, t, v, 3)
+        assert out.shape == (b, t, v, 3 + (len(lows) if cfg.base_mix else 0))
         assert net(x, feat, torch.zeros(b, 3), R, tr).shape == (b, t, v, 3)
     if name == "paper":
         assert cfg.d_model == 256 and cfg.heads == 8 and cfg.ff == 1024 and cfg.layers == 4 and cfg.bin_size == 5
@@ -118,19 +120,19 @@ def _pose(b: int, t: int, random: bool = False):
 def test_residual_net_starts_as_identity(template, frame):
     """Zero head, no low-pass: the output is the input, whatever the object's pose (the
     object frame's normalisation and its inverse cancel)."""
-    net = HSTNet(preset("tiny", frame=frame, base_sigma=0.0), template).eval()
+    net = HSTNet(preset("tiny", frame=frame, base_sigma=0.0, base_mix=False), template).eval()
     x = torch.randn(2, 30, 778, 3) * 0.05
     with torch.no_grad():
         out = net(x, torch.randn(2, 30, 778, 3) * 0.01, torch.zeros(2, 3), *_pose(2, 30, random=True))
     torch.testing.assert_close(out, x, atol=2e-6, rtol=0)
 
 
-def test_cpu_preset_starts_as_object_frame_smoothing(template):
-    """The CPU presets add their correction to a Gaussian low-pass of the input in the
-    object's frame: at initialisation the output is that, computed here with scipy."""
+def test_fixed_base_starts_as_object_frame_smoothing(template):
+    """Without base_mix the correction is added to a Gaussian low-pass (base_sigma) of the
+    input in the object's frame: at initialisation the output is that, computed with scipy."""
     from scipy.ndimage import gaussian_filter1d
 
-    cfg = preset("tiny")
+    cfg = preset("tiny", base_mix=False)
     net = HSTNet(cfg, template).eval()
     x = torch.randn(1, 30, 778, 3, dtype=torch.float64) * 0.05
     R, t = (a.double() for a in _pose(1, 30, random=True))
@@ -141,6 +143,39 @@ def test_cpu_preset_starts_as_object_frame_smoothing(template):
     smooth = gaussian_filter1d(local, cfg.base_sigma, axis=0, mode="nearest")
     expect = np.einsum("fvi,fij->fvj", smooth, Rn) + tn[:, None]      # local R + t
     np.testing.assert_allclose(out[0].numpy(), expect, atol=1e-9)
+
+
+def _object_frame_reference(x, R, t, tracks_fn):
+    """Map ``x (T, V, 3)`` into the object's frame with numpy, apply ``tracks_fn`` there, map back."""
+    local = np.einsum("fvj,fij->fvi", x - t[:, None], R)             # (w - t) R^T
+    return [np.einsum("fvi,fij->fvj", tr, R) + t[:, None] for tr in tracks_fn(local)]
+
+
+def test_base_mix_starts_as_even_mix_and_can_pick_the_window_mean(template):
+    """base_mix: zero head -> the even mix of the object-frame Gaussian low-passes (scipy) and
+    the window mean; a large logit on the last candidate -> exactly the window mean."""
+    from scipy.ndimage import gaussian_filter1d
+
+    cfg = preset("tiny")  # the CPU presets mix
+    assert cfg.base_mix
+    net = HSTNet(cfg, template).double().eval()
+    x = torch.randn(1, 30, 778, 3, dtype=torch.float64) * 0.05
+    R, t = (a.double() for a in _pose(1, 30, random=True))
+    xn, Rn, tn = x[0].numpy(), R[0].numpy(), t[0].numpy()
+    tracks = _object_frame_reference(xn, Rn, tn, lambda loc: [
+        gaussian_filter1d(loc, sg, axis=0, mode="nearest") for sg in cfg.decoder_lowpass]
+        + [np.broadcast_to(loc.mean(axis=0), loc.shape)])
+    with torch.no_grad():
+        out = net(x, torch.zeros_like(x), torch.zeros(1, 3, dtype=torch.float64), R, t)
+        np.testing.assert_allclose(out[0].numpy(), np.mean(tracks, axis=0), atol=1e-9)
+        net.decoder.head.bias[3:] = torch.tensor([0.0] * len(cfg.decoder_lowpass) + [80.0], dtype=torch.float64)
+        out = net(x, torch.zeros_like(x), torch.zeros(1, 3, dtype=torch.float64), R, t)
+    np.testing.assert_allclose(out[0].numpy(), tracks[-1], atol=1e-9)
+
+
+def test_base_mix_needs_lowpass_candidates(template):
+    with pytest.raises(ValueError, match="base_mix"):
+        HSTNet(preset("tiny", base_mix=True, decoder_lowpass=()), template)
 
 
 @pytest.fixture(scope="module")
@@ -179,7 +214,7 @@ def test_overfits_a_window(tstore, template):
     ds = WindowDataset(tstore, "train", "perturbed/balanced")
     batch = {k: torch.as_tensor(ds[0][k][None, :10])
              for k in ("verts_in", "feat_in", "verts_gt", "object_centre", "rotation", "translation")}
-    net = HSTNet(preset("tiny", residual=False, norm=True, window=10), template)
+    net = HSTNet(preset("tiny", residual=False, norm=True, window=10, base_mix=False), template)
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     losses = []
     for _ in range(250):
@@ -251,10 +286,11 @@ def test_checkpoint_from_before_new_config_fields_loads_as_trained(template):
     with their literal-paper defaults (what it was trained with), not today's preset."""
     from hstnet.train import model_from_checkpoint
 
-    old = HSTNet(preset("tiny", frame="window", base_sigma=0.0, decoder_lowpass=()), template)
+    old = HSTNet(preset("tiny", frame="window", base_sigma=0.0, decoder_lowpass=(), base_mix=False), template)
     cfg = {"preset": "tiny", **old.cfg.to_dict()}
-    for key in ("frame", "base_sigma", "decoder_lowpass"):
+    for key in ("frame", "base_sigma", "decoder_lowpass", "base_mix"):
         del cfg[key]
     ckpt = {"model_name": "hstnet", "model_config": cfg, "model": old.state_dict(), "template": template}
     net = model_from_checkpoint(ckpt)
     assert net.cfg.frame == "window" and net.cfg.base_sigma == 0 and net.cfg.decoder_lowpass == ()
+    assert net.cfg.base_mix is False
