@@ -59,6 +59,8 @@ def main() -> None:
         for o in entries:
             sel = np.flatnonzero(obj == o)
             index = nearest.ObjectIndex(points[o])
+            if not walk:
+                index.use_graph(None)  # never triangulate
             out[o] = closest_point_features(verts[sel], R[sel], t[sel], index)[1]
         nearest.MIN_WALK_QUERIES = keep
         return time.perf_counter() - t0, out

@@ -56,7 +56,7 @@ def stages(root: Path, files: list[Path]) -> dict:
     from hoidata import nearest
     from hoidata import store as st
     from hoidata.clean_view import ProtocolParams
-    from hoidata.features import closest_point_features, object_tree
+    from hoidata.features import closest_point_features
     from hoidata.grab import GrabRoot, load_hand_template, load_mesh, read_grab_sequence
     from hoidata.mano import ManoLayer, load_mano
     from hoidata.objects import sample_surface
@@ -67,7 +67,7 @@ def stages(root: Path, files: list[Path]) -> dict:
     torch.set_num_threads(1)
     g = GrabRoot(root, root, "root")
     layer = ManoLayer(load_mano(root / "mano", "right"))
-    t = {"read": 0.0, "mano": 0.0, "features": 0.0, "write": 0.0, "features_kd": 0.0}
+    t = {"read": 0.0, "mano": 0.0, "features": 0.0, "write": 0.0, "triangulate": 0.0, "features_kd": 0.0}
     frames = 0
     tmp = tempfile.mkdtemp()
     grp = zarr.open_group(os.path.join(tmp, "s.zarr"), mode="w")
@@ -90,15 +90,18 @@ def stages(root: Path, files: list[Path]) -> dict:
         from hoidata.geometry import rodrigues
 
         R, tr = rodrigues(seq.object_rotvec[idx]), seq.object_transl[idx]
+        t0 = time.perf_counter()  # prepare triangulates each object once per run, as its own task
+        graph = nearest.delaunay_graph(pts.astype(np.float32))
+        t["triangulate"] += time.perf_counter() - t0
         t0 = time.perf_counter()
-        off, ind = closest_point_features(v, R, tr, object_tree(pts.astype(np.float32)))
-        t["features"] += time.perf_counter() - t0  # includes each object's triangulation, once
+        off, ind = closest_point_features(v, R, tr, nearest.ObjectIndex(pts.astype(np.float32), graph=graph))
+        t["features"] += time.perf_counter() - t0
         # the baseline, same frames: the KD-tree alone (hoidata.nearest's walk switched off)
-        walk_from, nearest.MIN_WALK_QUERIES = nearest.MIN_WALK_QUERIES, 1 << 62
+        kd_only = nearest.ObjectIndex(pts.astype(np.float32))
+        kd_only.use_graph(None)  # never triangulate
         t0 = time.perf_counter()
-        _, ind_kd = closest_point_features(v, R, tr, nearest.ObjectIndex(pts.astype(np.float32)))
+        _, ind_kd = closest_point_features(v, R, tr, kd_only)
         t["features_kd"] += time.perf_counter() - t0
-        nearest.MIN_WALK_QUERIES = walk_from
         assert np.array_equal(ind, ind_kd), "walk and KD-tree disagree"
         t0 = time.perf_counter()
         w.append({"hand/verts": v, "features/closest_offset": off, "features/closest_index": ind})
@@ -168,11 +171,12 @@ def main() -> None:
     st_ = stages(root, [Path(f) for f in files[: args.sample]])
     n = st_.pop("frames")
     print(f"stages, one process, {args.sample} files ({n:,} source frames, right hand):")
-    kd = st_.pop("features_kd")
+    kd, tri = st_.pop("features_kd"), st_.pop("triangulate")
     for k, v in st_.items():
         print(f"  {k:<9} {v:7.2f} s   {n / max(v, 1e-9):>10,.0f} source frames/s")
     print(f"  features with the KD-tree alone (baseline, same frames): {kd:.2f} s, "
-          f"{n / max(kd, 1e-9):,.0f} source frames/s; the Delaunay walk is {kd / max(st_['features'], 1e-9):.1f}x faster")
+          f"{n / max(kd, 1e-9):,.0f} source frames/s; the Delaunay walk is {kd / max(st_['features'], 1e-9):.1f}x faster, "
+          f"after {tri:.2f} s of triangulations ({args.sample} objects; once per object per run)")
 
     if not args.skip_memory:
         subs = sorted({Path(f).parent.name for f in files}, key=lambda s: int(s[1:]))

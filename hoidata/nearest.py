@@ -194,6 +194,12 @@ class ObjectIndex:
         self._graph_tried = graph is not None
         self._queries = 0
 
+    def use_graph(self, graph: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """Take a triangulation computed elsewhere (:func:`delaunay_graph` of these points or
+        of their mirror), unless this index already has one."""
+        if not self._graph_tried:
+            self._graph, self._graph_tried = graph, True
+
     def query(self, points: np.ndarray, k: int = 1, workers: int = 1):
         """``cKDTree.query`` on the KD-tree (flat ``(M, 3)`` queries)."""
         return self.tree.query(points, k=k, workers=workers)

@@ -34,6 +34,7 @@ from hoidata import store as st
 
 from .framewriter import SplitWriter
 from .ledger import read_ledger, remove_all_ledgers, remove_ledger, remove_partial_writes, write_ledger
+from hoidata.nearest import delaunay_graph
 from hoidata.progress import progress_bar
 from .runner import dask_client, keep_large_allocations, run_in_order
 
@@ -128,6 +129,17 @@ def _tree(points_bytes: bytes):
     return object_tree(np.frombuffer(points_bytes, dtype=np.float32).reshape(-1, 3))
 
 
+def _index(task: dict, hand: str):
+    """The nearest-point index of the task's object for ``hand`` (kept per worker), with the
+    object's Delaunay triangulation when the client had it computed once for the whole run
+    (``task["graphs"]``) instead of once per worker."""
+    index = _tree(task["points"][hand].tobytes())
+    graph = task.get("graphs", {}).get(hand)
+    if graph is not None:
+        index.use_graph(graph)
+    return index
+
+
 @functools.lru_cache(maxsize=64)
 def _template(path: str, source: str, field_name: str) -> np.ndarray:
     return load_hand_template(path, source, field_name)
@@ -155,7 +167,7 @@ def process_grab_file(task: dict) -> list[HandFrames]:
             hand=hand, source_frames=sf, global_orient=h.global_orient[sf], hand_pose=h.hand_pose[sf],
             transl=h.transl[sf], object_rotvec=seq.object_rotvec[sf], object_transl=seq.object_transl[sf],
             layer=_layer(task["mano"], hand), v_template=tmpl, betas=None,
-            object_entry=task["entries"][hand], tree=_tree(points.tobytes()), params=params.protocol(), meta=meta)
+            object_entry=task["entries"][hand], tree=_index(task, hand), params=params.protocol(), meta=meta)
         frames.counts["source_frames"] = int(seq.n_frames)
         frames.counts["dropped_other_hand"] = int((~keep).sum())
         out.append(frames)
@@ -496,6 +508,18 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
                           "entries": {h: entry_of[(obj, h == "left")] for h in params.hand_list()},
                           "points": {h: np.asarray(points[entry_of[(obj, h == "left")]]) for h in params.hand_list()}})
         todo = list(range(resume_from, len(tasks)))
+        if client is not None:
+            # one triangulation per object for the whole run (hoidata/nearest.py), computed
+            # first on the workers; every sequence task of the object gets the same result
+            # (an object and its mirrored entry share it)
+            graphs: dict[str, Any] = {}
+            for i in todo:
+                obj = tasks[i]["object"]
+                if obj not in graphs:
+                    pts = next(iter(tasks[i]["points"].values()))
+                    graphs[obj] = client.submit(delaunay_graph, pts, pure=False,
+                                                key=f"hoi-graph-{uuid.uuid4().hex[:8]}-{obj}")
+                tasks[i]["graphs"] = {h: graphs[obj] for h in tasks[i]["points"]}
 
         def on_error(i: int, exc: BaseException) -> bool:
             return params.skip_bad and isinstance(exc, InputError)
@@ -616,7 +640,7 @@ def process_ho3d_sequence(task: dict) -> list[HandFrames]:
     frames = hand_frames(hand="right", source_frames=fid, global_orient=seq.global_orient[keep],
                          hand_pose=seq.hand_pose[keep], transl=seq.transl[keep], object_rotvec=rotvec,
                          object_transl=t, layer=_full_pose_layer(task["mano"]), v_template=None, betas=betas,
-                         object_entry=task["entries"]["right"], tree=_tree(task["points"]["right"].tobytes()),
+                         object_entry=task["entries"]["right"], tree=_index(task, "right"),
                          params=params.protocol(), meta=meta)
     frames.counts["source_frames"] = int(len(task["frames"]))
     frames.counts["unannotated"] = int(seq.n_unannotated)
@@ -641,7 +665,7 @@ def process_ho3d_evaluation(task: dict) -> list[HandFrames]:
             "betas": None}
     frames = root_joint_frames(source_frames=seq.frame_ids[keep], root_joint=seq.hand_root[keep],
                                bounding_box=seq.hand_bbox[keep], object_rotation=R_row, object_translation=t,
-                               object_entry=task["entries"]["right"], tree=_tree(task["points"]["right"].tobytes()),
+                               object_entry=task["entries"]["right"], tree=_index(task, "right"),
                                params=params.protocol(), meta=meta)
     frames.counts["source_frames"] = int(len(task["frames"]))
     frames.counts["unannotated"] = int(seq.n_unannotated)
