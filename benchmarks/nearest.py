@@ -53,7 +53,7 @@ def main() -> None:
 
     def run(walk: bool) -> tuple[float, dict]:
         nearest._GRAPHS.clear()
-        keep, nearest.MIN_WALK_QUERIES = nearest.MIN_WALK_QUERIES, (0 if walk else 1 << 62)
+        keep, nearest.MIN_WALK_QUERIES = nearest.MIN_WALK_QUERIES, 0  # the walk from the first batch
         out = {}
         t0 = time.perf_counter()
         for o in entries:

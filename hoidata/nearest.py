@@ -193,6 +193,12 @@ class ObjectIndex:
         self._graph = graph
         self._graph_tried = graph is not None
         self._queries = 0
+        self._graph_key: bytes | None = None
+
+    def _key(self) -> bytes:
+        if self._graph_key is None:  # hashing the points once, not on every batch
+            self._graph_key = _graph_key(self.data)
+        return self._graph_key
 
     def use_graph(self, graph: tuple[np.ndarray, np.ndarray] | None) -> None:
         """Take a triangulation computed elsewhere (:func:`delaunay_graph` of these points or
@@ -218,7 +224,7 @@ class ObjectIndex:
         self._queries += n * v
         # the walk once the triangulation is paid for: queries so far (this object, this
         # process) make it worth building, or another index already built it
-        if not self._graph_tried and (self._queries >= MIN_WALK_QUERIES or _graph_key(self.data) in _GRAPHS):
+        if not self._graph_tried and (self._queries >= MIN_WALK_QUERIES or self._key() in _GRAPHS):
             _ = self.graph
         if self._graph is not None and n > 1:
             _, start = self.tree.query(local[0], k=1)

@@ -405,8 +405,10 @@ class HSTNet(nn.Module):
         r = torch.cat([f, x], dim=-1)                                  # R: (offset, vertex)
         s = self.spatial(x.reshape(b * t, v, 3), r.reshape(b * t, v, -1)).reshape(b, t, -1)
         s = self.temporal(s)
-        # each low-pass once: the base is usually one of the decoder's scales too
-        low = {sg: gaussian_lowpass(x, sg) for sg in {*self.cfg.decoder_lowpass, self.cfg.base_sigma} if sg > 0}
+        # each low-pass once: the base is usually one of the decoder's scales too (and is
+        # not used at all with base_mix)
+        base = set() if self.cfg.base_mix else {self.cfg.base_sigma}
+        low = {sg: gaussian_lowpass(x, sg) for sg in {*self.cfg.decoder_lowpass, *base} if sg > 0}
         tracks = [low[sg] for sg in self.cfg.decoder_lowpass]
         if self.cfg.base_mix:
             tracks.append(x.mean(dim=1, keepdim=True).expand_as(x))   # the window mean: a still hand's best estimate
