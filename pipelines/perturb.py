@@ -121,6 +121,7 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
         if made != st.json_safe({"mode": mode, "sigmas": asdict(sigmas), "seed": int(seed)}):
             raise StoreError(f"{p}: view {view!r} is complete but was made with other options ({made}); "
                              "use the same options or --overwrite")
+        remove_ledger(p, ledger_name)  # temp files of a killed ledger write, if any
         log(f"{p}: view {view!r} already complete; nothing to do")
         return {"store": p, "view": view, "splits": {s: int(group[s]["hand/verts"].shape[0]) for s in splits},
                 "sigmas": asdict(sigmas), "seed": seed, "frames_written": 0}

@@ -92,6 +92,7 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
         if made.get("checkpoint_sha256") != ck_hash or made.get("input_view") != view:
             raise StoreError(f"{p}: view {out_name!r} is complete but was made from another checkpoint or view; "
                              "use --overwrite to replace it")
+        remove_ledger(p, ledger_name)  # temp files of a killed ledger write, if any
         return {"store": p, "view": out_name, "coarse_view": coarse_name, "frames": int(cl.sum()),
                 "already_complete": True, **{k: made.get(k, 0.0) for k in (
                     "network_s_per_30_frames", "post_opt_s_per_30_frames", "post_opt_iterations_mean")}}

@@ -200,3 +200,59 @@ def test_train_survives_kills(fork, ref_train, tmp_path):
                       overhead=ref.overhead["train"], reset=reset, after_kill=after_kill, after_run=after_run,
                       kills=KILLS, per_run=PER_RUN, seed=5)
     _record(rep)
+
+
+# --------------------------------------------------------------------------- temp files of killed writes
+# A kill between a temp file's write and its rename is one moment among many for the loops
+# above; here it is planted on purpose, so every command is checked at exactly that moment.
+
+_TORN = '{"params_hash": "torn'  # what a ledger write cut short leaves
+
+
+def _siblings(path: Path) -> list[str]:
+    """What lies beside a store and belongs to it (ledgers, their temp files, replacement debris)."""
+    return sorted(p.name for p in path.parent.glob(path.name + ".*"))
+
+
+@pytest.mark.parametrize("how", ["--resume", "--overwrite"])
+def test_prepare_leaves_no_temp_files_of_a_killed_run(fork, ref_grab, tmp_path, how):
+    ref = ref_grab
+    out = tmp_path / "k.zarr"
+    shutil.copytree(ref.store, out)
+    (tmp_path / "k.zarr.hoi-ledger.json.tmp-999999").write_text(_TORN)
+    fork.ok(ref.prep_grab + ["--out", out, how])
+    assert _siblings(out) == [], f"left beside the store: {_siblings(out)}"
+    _assert_same_store(out, ref.store)
+
+
+@pytest.mark.parametrize("how", ["--resume", "--overwrite"])
+def test_perturb_leaves_no_temp_files_of_a_killed_run(fork, ref_perturb, tmp_path, how):
+    ref = ref_perturb
+    out = tmp_path / "p.zarr"
+    shutil.copytree(ref.pstore, out)
+    (tmp_path / "p.zarr.hoi-ledger-perturbed-balanced.json.tmp-999999").write_text(_TORN)
+    fork.ok(["perturb", out] + ref.perturb[2:] + [how])
+    assert _siblings(out) == [], f"left beside the store: {_siblings(out)}"
+    _assert_same_store(out, ref.pstore)
+
+
+@pytest.mark.parametrize("how", ["--resume", "--overwrite"])
+def test_refine_leaves_no_temp_files_of_a_killed_run(fork, ref_refine, tmp_path, how):
+    ref = ref_refine
+    out = tmp_path / "r.zarr"
+    shutil.copytree(ref.rstore, out)
+    (tmp_path / "r.zarr.hoi-ledger-refine-test-k.json.tmp-999999").write_text(_TORN)
+    fork.ok(["refine", out] + ref.refine[2:] + [how])
+    assert _siblings(out) == [], f"left beside the store: {_siblings(out)}"
+    _assert_same_store(out, ref.rstore)
+
+
+def test_train_resume_leaves_no_temp_checkpoint(fork, ref_train, tmp_path):
+    ref = ref_train
+    out = tmp_path / "run"
+    shutil.copytree(ref.run, out)
+    (out / "last.pt.tmp").write_bytes(b"PK\x03\x04torn")
+    fork.ok(["train", ref.pstore, "--out", out] + TRAIN + ["--resume"])
+    assert sorted(p.name for p in out.glob("*.tmp")) == []
+    for name in ("last.pt", "best.pt"):
+        _same_checkpoint(out / name, ref.run / name)
