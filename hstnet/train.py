@@ -105,8 +105,13 @@ def _dist():
 
 
 def _atomic_save(obj, path: Path) -> None:
+    """Write ``path`` through ``PATH.tmp`` + rename: a kill leaves the old file or the new one
+    (and perhaps the temp file, which the next run in the folder removes)."""
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(obj, tmp)
+    with open(tmp, "wb") as fh:
+        torch.save(obj, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
     os.replace(tmp, path)
 
 
@@ -212,6 +217,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, show_progress: bool | None 
         raise HoiError(f"{out}: a run already exists here; use --resume to continue it or another --out")
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
+        for tmp in out.glob("*.pt.tmp"):  # a checkpoint save a kill cut short (_atomic_save)
+            tmp.unlink(missing_ok=True)
 
     torch.manual_seed(cfg.seed + rank)
     train_ds = WindowDataset(cfg.store, cfg.train_split, cfg.view, cfg.anchor)

@@ -20,7 +20,22 @@ ROOT = HERE.parents[1]
 
 #: What the tests found, read by test_zz_reliability_doc.py and tests/reliability/make_doc.py.
 #: ``cases``: bad-input case id -> {group, case, command, message}; ``kills``: command -> counts.
-RECORD: dict[str, dict] = {"cases": {}, "kills": {}, "extra": {}}
+RECORD: dict[str, dict] = {"cases": {}, "kills": {}, "extra": {}, "guards": {}}
+
+#: The groups of ``RECORD["guards"]``, in the order docs/reliability.md shows them.
+GUARD_GROUPS = ("dask", "data loss", "silent wrong results", "limits and messages")
+
+
+def record_guard(case_id: str, *, group: str, what: str, command: str, message: str, kept: str = "-") -> None:
+    """Record one refused input or protected file for docs/reliability.md.
+
+    ``group``: one of GUARD_GROUPS; ``what``: the input, in a few words; ``command``: the
+    ``hoi ...`` line run (paths shortened); ``message``: the one stderr line it got, with
+    temporary paths replaced by ``<tmp>``; ``kept``: what the test proved unchanged.
+    """
+    assert group in GUARD_GROUPS, group
+    RECORD["guards"][case_id] = {"group": group, "what": what, "command": command, "message": message,
+                                 "kept": kept}
 
 #: zarr.json attributes that hold wall-clock measurements (they differ between two
 #: uninterrupted runs too); every other byte of a store must match.
