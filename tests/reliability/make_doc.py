@@ -25,6 +25,12 @@ GROUPS = [("GRAB", "GRAB sequence files, meshes and paths (`hoi prepare grab`)")
           ("store (damaged)", "Stores damaged by hand after they were written (`hoi validate`)")]
 
 
+GUARD_TITLES = [("dask", "Errors and interrupts on a dask cluster"),
+                ("data loss", "Outputs that are not hoi's own (`--out`, `--overwrite`)"),
+                ("silent wrong results", "Inputs that would give a wrong result without an error"),
+                ("limits and messages", "Resource limits and messages that name the file")]
+
+
 def _code(text: str) -> str:
     return "`" + text.replace("`", "'").replace("|", "\\|") + "`"
 
@@ -95,6 +101,26 @@ def render(record: dict) -> str:
             out.append(f"| {cid} | {c['what']} | `{c['command']}` | {_code(c['message'])} | "
                        f"{c['skip_bad'] or '-'} |")
         out.append("")
+    guards = record.get("guards", {})
+    if guards:
+        out += [
+            "## Outputs, options and limits",
+            "",
+            "`tests/reliability/test_dask_quiet.py`, `test_data_loss.py`, `test_silent_wrong.py` and",
+            "`test_limits_messages.py`: each case runs the command (with the default worker count where",
+            "it has `--workers`), expects a non-zero exit with this one line on stderr and no traceback,",
+            "and checks that what the last column names is byte for byte unchanged. `<tmp>` is the",
+            "test's folder.",
+            "",
+        ]
+        for group, title in GUARD_TITLES:
+            rows = [(cid, c) for cid, c in sorted(guards.items()) if c["group"] == group]
+            if not rows:
+                continue
+            out += [f"### {title}", "", "| case | input | command | message | kept unchanged |", "|---|---|---|---|---|"]
+            for cid, c in rows:
+                out.append(f"| {cid} | {c['what']} | {_code(c['command'])} | {_code(c['message'])} | {c['kept']} |")
+            out.append("")
     out += [
         "## Fuzz",
         "",

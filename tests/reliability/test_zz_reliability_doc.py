@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from make_doc import DOC, render
-from relharness import RECORD
+from relharness import GUARD_GROUPS, RECORD
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
 import make_bad_corpus  # noqa: E402
@@ -20,6 +20,7 @@ KILLED = {"prepare grab", "prepare ho3d", "perturb", "train", "refine", "prepare
 def test_reliability_doc_is_current():
     want_cases = {c.id for c, _ in make_bad_corpus.all_cases()}
     missing = sorted(want_cases - set(RECORD["cases"])) + sorted(KILLED - set(RECORD["kills"]))
+    missing += sorted(set(GUARD_GROUPS) - {g["group"] for g in RECORD["guards"].values()})
     if missing or not any(k.startswith("damaged-") for k in RECORD["cases"]):
         pytest.skip(f"not the whole reliability suite in this run (missing {missing[:4]}...)")
     text = render(RECORD)
