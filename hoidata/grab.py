@@ -9,12 +9,14 @@ file and the field (``rhand.params.hand_pose``).
 
 from __future__ import annotations
 
+import errno
+import math
 import os
 import re
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -49,7 +51,14 @@ class GrabRoot:
 
     def subjects(self) -> list[str]:
         """Subject folders ``s1..s10`` present, in numeric order."""
-        subs = [p.name for p in self.grab_dir.iterdir() if p.is_dir() and re.fullmatch(r"s\d+", p.name)]
+        subs = []
+        for p in self.grab_dir.iterdir():
+            if not re.fullmatch(r"s\d+", p.name):
+                continue
+            if p.is_dir():
+                subs.append(p.name)
+            elif p.is_symlink():  # a subject link that leads nowhere (or loops): never dropped silently
+                raise InputError(p, None, _bad_link(p))
         return sorted(subs, key=lambda s: int(s[1:]))
 
     def sequences(self, subjects: list[str] | None = None) -> list[Path]:
@@ -58,7 +67,11 @@ class GrabRoot:
         for sbj in self.subjects():
             if subjects and sbj not in subjects:
                 continue
-            out += sorted(p for p in (self.grab_dir / sbj).iterdir() if p.is_file() and _SEQ_NAME.match(p.name))
+            # a sequence name that is not a readable file (a looping or dangling link) is kept:
+            # reading it fails naming the file, and --skip-bad skips it, instead of the sequence
+            # vanishing from the store without a word
+            out += sorted(p for p in (self.grab_dir / sbj).iterdir()
+                          if _SEQ_NAME.match(p.name) and (p.is_file() or p.is_symlink()))
         return out
 
     def resolve(self, rel: str, source: str | os.PathLike, field_name: str) -> Path:
@@ -67,13 +80,29 @@ class GrabRoot:
             raise InputError(source, field_name, f"expected a path relative to the GRAB root, got {rel!r}")
         if os.path.isabs(rel):
             raise InputError(source, field_name, f"absolute path {rel!r} refused: paths must be relative to the GRAB root")
-        p = (self.root / rel).resolve()
-        root = self.root.resolve()
+        try:
+            p = (self.root / rel).resolve()
+            root = self.root.resolve()
+        except (RuntimeError, OSError):  # Python < 3.13 raises RuntimeError on a symlink loop
+            raise InputError(source, field_name, f"path {rel!r}: {_bad_link(self.root / rel)}") from None
         if p != root and root not in p.parents:
             raise InputError(source, field_name, f"path {rel!r} leaves the GRAB root: refused")
         if not p.is_file():
             raise InputError(source, field_name, f"file {rel!r} does not exist under {self.root}")
         return p
+
+
+def _bad_link(p: Path) -> str:
+    """Why a symbolic link cannot be followed, in words."""
+    try:
+        os.stat(p)
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            return "a symbolic link loop (the link leads back to itself)"
+        return f"a symbolic link to nothing ({err.strerror})"
+    except RuntimeError:
+        return "a symbolic link loop (the link leads back to itself)"
+    return "a symbolic link that cannot be followed"
 
 
 def find_grab_root(path: str | os.PathLike) -> GrabRoot:
@@ -91,11 +120,72 @@ def find_grab_root(path: str | os.PathLike) -> GrabRoot:
 # --------------------------------------------------------------------------- npz
 
 
-def load_npz(path: str | os.PathLike) -> dict[str, Any]:
+@dataclass(frozen=True)
+class NpzLimits:
+    """What each member of an ``.npz`` may declare, checked before anything is read or allocated.
+
+    ``member_bytes(key, read)`` gives the most uncompressed bytes member ``key`` may hold
+    (given the members ``read`` so far) and the words the refusal uses for that bound; it
+    may raise :class:`InputError` (path None: :func:`load_npz` names the file). Members
+    named in ``first`` are read before the others (e.g. the frame count the bounds scale
+    with), every other member in the archive's order.
+    """
+
+    member_bytes: Callable[[str, dict], tuple[int, str]]
+    first: tuple[str, ...] = ()
+    max_members: int = 64
+
+
+#: The most frames a GRAB sequence file may declare: 20,000 (167 s at 120 fps). GRAB's
+#: longest sequences have ~4,500 frames; ``hoi synth grab --frames`` writes up to 20,000.
+MAX_FRAMES = 20_000
+#: SMPL-X body vertices (``contact.body`` is ``(T, 10475)``).
+N_BODY_VERTS = 10_475
+#: The most vertices a contact mesh may have (``contact.object`` is ``(T, V_obj)``):
+#: GRAB's contact meshes have up to ~50k.
+MAX_OBJECT_VERTS = 65_536
+#: Bytes per frame a GRAB member may hold: ``contact`` the body's and the object's labels at
+#: up to 8 bytes each (GRAB writes int8: 8x headroom); every other member 4 KiB (``body``'s
+#: 301 parameters per frame take 2.4 KiB in float64).
+GRAB_BYTES_PER_FRAME = {"contact": 8 * (N_BODY_VERTS + MAX_OBJECT_VERTS)}
+GRAB_OTHER_BYTES_PER_FRAME = 4096
+#: Bytes any member may hold besides its frames: .npy header, pickle framing, paths, scalars.
+GRAB_FIXED_BYTES = 1 << 20
+
+
+def _mb(n: int) -> str:
+    return f"{n / 1e6:,.1f} MB"
+
+
+def _grab_member_bytes(key: str, read: dict) -> tuple[int, str]:
+    """GRAB's bound on member ``key``: scaled by the file's own ``n_frames`` (read first)."""
+    if key == "n_frames":
+        return GRAB_FIXED_BYTES, "a frame count holds"
+    if "n_frames" not in read:
+        raise InputError(None, "n_frames", "missing")
+    n = _number(read["n_frames"], None, "n_frames", int)
+    if n <= 0:
+        raise InputError(None, "n_frames", f"the sequence has {n} frames")
+    if n > MAX_FRAMES:
+        raise InputError(None, "n_frames", f"{n:,} frames: more than a GRAB sequence holds (at most {MAX_FRAMES:,})")
+    per = GRAB_BYTES_PER_FRAME.get(key, GRAB_OTHER_BYTES_PER_FRAME)
+    limit = GRAB_FIXED_BYTES + n * per
+    return limit, f"a GRAB sequence of {n:,} frames (n_frames) holds at most {_mb(limit)} in it"
+
+
+#: The bounds :func:`read_grab_sequence` reads a GRAB sequence file with.
+GRAB_LIMITS = NpzLimits(member_bytes=_grab_member_bytes, first=("n_frames",), max_members=64)
+
+
+def load_npz(path: str | os.PathLike, limits: NpzLimits | None = None) -> dict[str, Any]:
     """Read an ``.npz`` like ``np.load(allow_pickle=True)`` + ``.item()``, but safely.
 
     Object members are unpickled through the restricted unpickler; 0-d object
-    arrays are returned as their item (GRAB's nested dicts).
+    arrays are returned as their item (GRAB's nested dicts). With ``limits``, what each
+    member's zip entry declares (its uncompressed size) is checked against them before it
+    is read, so a small file that inflates to gigabytes (a zip bomb) is refused, naming the
+    member, without allocating it. A numeric member's ``.npy`` header (shape and dtype)
+    must fit in the bytes its zip entry declares.
     """
     src = os.fspath(path)
     out: dict[str, Any] = {}
@@ -103,11 +193,29 @@ def load_npz(path: str | os.PathLike) -> dict[str, Any]:
         zf = zipfile.ZipFile(src)
     except FileNotFoundError:
         raise InputError(src, None, "file does not exist") from None
-    except (zipfile.BadZipFile, OSError) as err:
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise InputError(src, None, "a symbolic link loop (the link leads back to itself)") from None
+        raise InputError(src, "npz archive", f"not readable (truncated or corrupt: {err})") from None
+    except zipfile.BadZipFile as err:
         raise InputError(src, "npz archive", f"not readable (truncated or corrupt: {err})") from None
     with zf:
-        for info in zf.infolist():
-            key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+        infos = zf.infolist()
+        if limits is not None and len(infos) > limits.max_members:
+            raise InputError(src, "npz archive", f"{len(infos):,} members: more than the {limits.max_members} "
+                                                 "this format has (refused before reading)")
+        keys = [info.filename[:-4] if info.filename.endswith(".npy") else info.filename for info in infos]
+        first = [i for i, k in enumerate(keys) if limits is not None and k in limits.first]
+        for i in first + [i for i in range(len(infos)) if i not in first]:
+            info, key = infos[i], keys[i]
+            if limits is not None:
+                try:
+                    limit, why = limits.member_bytes(key, out)
+                except InputError as err:
+                    raise InputError(src, err.field, err.message) from None
+                if info.file_size > limit:
+                    raise InputError(src, key, f"the zip member declares {_mb(info.file_size)} uncompressed; {why} "
+                                               "(refused before reading: a zip bomb, or not this format)")
             try:
                 with zf.open(info) as fh:
                     version = np.lib.format.read_magic(fh)
@@ -120,9 +228,13 @@ def load_npz(path: str | os.PathLike) -> dict[str, Any]:
                         if not isinstance(arr, np.ndarray):
                             raise InputError(src, key, "object member does not hold an array")
                     else:
-                        count = int(np.prod(shape)) if shape else 1
-                        data = fh.read(count * dtype.itemsize)
-                        if len(data) != count * dtype.itemsize:
+                        nbytes = math.prod(int(s) for s in shape) * dtype.itemsize  # Python ints: no overflow
+                        if nbytes > info.file_size:
+                            raise InputError(src, key, f"the .npy header declares {dtype} {tuple(shape)} "
+                                                       f"({_mb(nbytes)}), more than the member holds "
+                                                       f"({_mb(info.file_size)}): truncated array data")
+                        data = fh.read(nbytes)
+                        if len(data) != nbytes:
                             raise InputError(src, key, "truncated array data")
                         arr = np.frombuffer(data, dtype=dtype).reshape(shape, order="F" if fortran else "C")
             except InputError as err:
@@ -132,7 +244,7 @@ def load_npz(path: str | os.PathLike) -> dict[str, Any]:
             except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
                 raise InputError(src, key, f"unreadable member ({err})") from None
             out[key] = arr.item() if arr.dtype.hasobject and arr.shape == () else arr
-    return out
+    return {k: out[k] for k in keys if k in out}
 
 
 def _get(d: Any, dotted: str, src: str) -> Any:
@@ -238,7 +350,7 @@ def read_grab_sequence(path: str | os.PathLike, root: GrabRoot, hands: tuple[str
     """
     path = Path(path)
     src = str(path)
-    d = load_npz(path)
+    d = load_npz(path, GRAB_LIMITS)
     rel = path.relative_to(root.grab_dir) if root.grab_dir in path.parents else Path(path.parent.name) / path.name
     name = str(rel.with_suffix("")).replace(os.sep, "/")
     obj_name = path.name.split("_", 1)[0]

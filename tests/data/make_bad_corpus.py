@@ -201,6 +201,72 @@ def _hostile_member(case: Path):
         np.savez(fh, **data)
 
 
+def _symlink_loop(case: Path):
+    p = case / GRAB_FIRST
+    p.unlink()
+    p.symlink_to(p.name)  # grab/s1/x.npz -> x.npz: ELOOP when opened
+
+
+def write_bomb_member(zf, name: str, header: bytes, n_zero: int, chunk: int = 1 << 20) -> None:
+    """A deflated zip member: ``header`` then ``n_zero`` zero bytes, in ~1 s for 6 GB.
+
+    Deflate compresses 1 MiB of zeros to ~1 kB (the most it can: ~1000x); after a full flush
+    that block is the same for every chunk, so the zeros are never compressed: the block is
+    written once per chunk while zipfile counts the size and the CRC of the real bytes.
+    """
+    import zlib
+    import zipfile
+
+    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+    info.compress_type = zipfile.ZIP_DEFLATED
+    zero = bytes(chunk)
+    co = zlib.compressobj(9, zlib.DEFLATED, -15)
+    block = co.compress(zero) + co.flush(zlib.Z_FULL_FLUSH)
+
+    class Deflater:  # stands in for zipfile's compressor: the zero chunk's block is known
+        def __init__(self):
+            self.real = zlib.compressobj(9, zlib.DEFLATED, -15)
+
+        def compress(self, data):
+            if data is zero:
+                return block
+            return self.real.compress(data) + self.real.flush(zlib.Z_FULL_FLUSH)
+
+        def flush(self):
+            return self.real.flush()
+
+    with zf.open(info, "w", force_zip64=True) as fh:
+        fh._compressor = Deflater()
+        fh.write(header)
+        left = n_zero
+        while left >= chunk:
+            fh.write(zero)
+            left -= chunk
+        if left:
+            fh.write(bytes(left))
+
+
+def zip_bomb(path: Path, member: str = "contact", declared: int = 6 * 10**9) -> None:
+    """Replace ``member`` of the GRAB file ``path`` by ~6 MB of deflate that inflates to 6 GB:
+    an int8 array of (n_frames, ...) zeros, as an .npy member; every other member as it was."""
+    import io
+    import zipfile
+
+    data = _npz_dict(path)
+    T = int(data["n_frames"])
+    path.unlink()
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for key, value in data.items():
+            if key == member:
+                buf = io.BytesIO()
+                np.lib.format.write_array_header_1_0(
+                    buf, {"descr": "|i1", "fortran_order": False, "shape": (T, declared // T)})
+                write_bomb_member(zf, f"{key}.npy", buf.getvalue(), declared // T * T)
+            else:
+                with zf.open(f"{key}.npy", "w", force_zip64=True) as fh:
+                    np.lib.format.write_array(fh, np.asanyarray(value), allow_pickle=True)
+
+
 def grab_cases() -> list[tuple[Case, Callable]]:
     T = 240
     return [
@@ -257,6 +323,10 @@ def grab_cases() -> list[tuple[Case, Callable]]:
               file="root/grab/s1/spaceship_lift_1.npz", field="obj_name", skip_bad=False),
         _grab("grab-obj-name-mismatch", "obj_name differs from the file name", "obj_name", _setter(np.array("mug")),
               field="obj_name"),
+        _grab("grab-zip-bomb", "a 6 MB member that inflates to 6 GB (zip bomb)",
+              build=lambda case: zip_bomb(case / GRAB_FIRST), field="contact"),
+        _grab("grab-npz-symlink-loop", "the sequence file is a symbolic link to itself",
+              build=_symlink_loop, field="symbolic link loop"),
         _grab("grab-hostile-member", "a member pickle that runs os.system", build=_hostile_member,
               field="pickled global posix.system", hostile=True),
     ]
