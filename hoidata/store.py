@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import warnings
 from dataclasses import dataclass
 from typing import Any, Iterable
@@ -41,6 +42,20 @@ SPLITS = ("train", "val", "test")
 #: windows inside them (Zarr's per-read overhead dominates small reads).
 DEFAULT_FRAME_CHUNK = 256
 VIEW_KINDS = ("perturbed", "predictions")
+#: A view name (``perturbed/<name>``, ``predictions/<name>``): one path component.
+_VIEW_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+
+
+def check_view_name(name: Any, what: str = "--name") -> str:
+    """``name`` if it can name a view: ONE path component of letters, digits, ``-``, ``_``
+    and ``.``, not starting with ``.`` (so no ``..``, ``/``, empty or hidden names), at
+    most 100 characters; otherwise a one-line :class:`StoreError` naming ``what`` (the
+    option or the view it came from). Every command's ``--name`` and ``--view`` goes
+    through this (``--view`` through :func:`view_path`)."""
+    if not isinstance(name, str) or not _VIEW_NAME.fullmatch(name):
+        raise StoreError(f"{what} {name!r}: a view name is one path component of letters, digits, '-', '_' "
+                         "or '.', not starting with '.' (at most 100 characters)")
+    return name
 
 
 @dataclass(frozen=True)
@@ -368,6 +383,9 @@ def open_view(split_group, view: str, store_path: str = "", require_complete: bo
         vp = view_path(view)
     except StoreError as err:
         raise StoreError(f"{store_path}: {err}" if store_path else str(err)) from None
+    name = view.split("/", 1)[1]
+    if not _VIEW_NAME.fullmatch(name):
+        check_view_name(name, f"view {view!r}: name")
     if not vp:
         return split_group
     try:

@@ -144,6 +144,59 @@ def model_from_checkpoint(ckpt: dict, path: str = "checkpoint"):
     from .registry import available_models
 
     if ckpt["model_name"] not in available_models():
+#: Bytes a checkpoint's model may take beyond its saved weights (buffers that are not
+#: saved, e.g. position encodings of ``window x d_model``): 256 MiB.
+MODEL_SLACK_BYTES = 256 << 20
+
+
+def _shape(t) -> tuple:
+    return tuple(int(s) for s in t.shape)
+
+
+def _check_config_fits_weights(ckpt: dict, config: dict, path) -> None:
+    """Build the checkpoint's model on torch's ``meta`` device (no memory) and compare it with
+    the saved weights: the same tensor names and shapes, and no more bytes than the weights
+    plus :data:`MODEL_SLACK_BYTES`. So a ``model_config`` asking for a model far larger than
+    its weights (d_model 16384: ~17 GB) is refused before anything is allocated.
+
+    A model that cannot be built on ``meta`` (a plugin doing real arithmetic in its
+    constructor) is left to the ordinary build and ``load_state_dict``.
+    """
+    weights = ckpt["model"]
+    if not isinstance(weights, dict) or not all(isinstance(v, torch.Tensor) for v in weights.values()):
+        raise HoiError(f"{path}: field 'model': not a state dict of tensors ({type(weights).__name__})")
+    template = ckpt["template"]
+    if isinstance(template, torch.Tensor):
+        template = template.to("meta")
+    name = ckpt["model_name"]
+    try:
+        with torch.device("meta"):
+            meta, _ = build_model(name, config, template)
+    except (KeyError, TypeError, ValueError, AssertionError) as err:  # torch asserts e.g. d_model % heads
+        raise HoiError(f"{path}: field 'model_config': does not build a {name} model "
+                       f"({type(err).__name__}: {' '.join(str(err).split())[:160]})") from None
+    except Exception:  # noqa: BLE001 - not buildable without real tensors: the real build decides
+        return
+    want = {k: _shape(v) for k, v in meta.state_dict().items()}
+    have = {k: _shape(v) for k, v in weights.items()}
+    fields = "field 'model_config' does not fit the weights in field 'model'"
+    for key in want:
+        if key in have and want[key] != have[key]:
+            raise HoiError(f"{path}: {fields}: {key} is {list(want[key])} by the config, "
+                           f"{list(have[key])} in the weights")
+    missing = [k for k in want if k not in have]
+    extra = [k for k in have if k not in want]
+    if missing or extra:
+        what = (f"{len(missing)} tensors the config needs are missing (first {missing[0]})" if missing
+                else f"{len(extra)} tensors are not in the config's model (first {extra[0]})")
+        raise HoiError(f"{path}: {fields}: {what}")
+    need = sum(t.numel() * t.element_size() for t in list(meta.parameters()) + list(meta.buffers()))
+    held = sum(t.numel() * t.element_size() for t in weights.values())
+    if need > held + MODEL_SLACK_BYTES:
+        raise HoiError(f"{path}: field 'model_config': builds a model of {need / 1e6:,.0f} MB from "
+                       f"{held / 1e6:,.1f} MB of weights (refused before building it)")
+
+
         raise HoiError(f"{path}: field 'model_name': {ckpt['model_name']!r} is not a registered model "
                        f"(available: {', '.join(sorted(available_models()))})")
     config = dict(ckpt["model_config"])
@@ -155,13 +208,14 @@ def model_from_checkpoint(ckpt: dict, path: str = "checkpoint"):
         config = {**HSTNetConfig().to_dict(), **config}
     try:
         model, _ = build_model(ckpt["model_name"], config, template)
-    except (KeyError, TypeError, ValueError) as err:
+    except (KeyError, TypeError, ValueError, AssertionError) as err:
         raise HoiError(f"{path}: field 'model_config': does not build a {ckpt['model_name']} model "
                        f"({type(err).__name__}: {' '.join(str(err).split())[:160]})") from None
     try:
         model.load_state_dict(ckpt["model"])
     except RuntimeError as err:
         raise HoiError(f"{path}: field 'model': weights do not fit the {ckpt['model_name']} config "
+    _check_config_fits_weights(ckpt, config, path)
                        f"({' '.join(str(err).split())[:160]})") from None
     return model
 

@@ -52,7 +52,7 @@ def run_baseline(path: str | os.PathLike, *, view: str, method: str, name: str |
     splits = splits or st.ground_truth_splits(group)
     for s in splits:
         st.split_group(group, s, p, "hoi baseline writes baselines to compare with the clean hand")
-    name = name or method
+    name = st.check_view_name(method if name is None else name)  # an empty --name is refused
     out_view = f"predictions/{name}"
     if st.view_path(view) == out_view:
         raise StoreError(f"--name {name!r}: would overwrite its own input view")

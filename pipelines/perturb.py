@@ -92,9 +92,8 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
     many blocks to simulate a crash.
     """
     p = os.fspath(path)
-    name = name or mode
-    if not name.replace("-", "").replace("_", "").replace(".", "").isalnum():
-        raise StoreError(f"--name {name!r}: use letters, digits, '-', '_' or '.'")
+    name = mode if name is None else name  # an empty --name is refused, not the default
+    st.check_view_name(name)
     view = f"perturbed/{name}"
     group = st.open_store(p, mode="r+")
     mano_paths = resolve_mano(group, mano, p)

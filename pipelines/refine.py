@@ -48,6 +48,8 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
     (each clip's refinement depends only on that clip).
     """
     p = os.fspath(path)
+    st.check_view_name(name)
+    st.check_view_name(f"{name}-coarse")  # post-optimisation also writes NAME-coarse
     group = st.open_store(p, mode="r+")
     sg = st.split_group(group, split, p)
     if st.view_path(view) == "" and not st.has_ground_truth(sg):

@@ -66,7 +66,7 @@ def import_tracker(path: str | os.PathLike, sources: list[str | os.PathLike], *,
     p = os.fspath(path)
     group = st.open_store(p, mode="r+")
     sg = st.split_group(group, split, p)
-    view = f"perturbed/{name}"
+    view = f"perturbed/{st.check_view_name(name)}"
     if view in sg and not overwrite:
         raise StoreError(f"{p}: view {view!r} already exists; use --overwrite to replace it")
     files = []
