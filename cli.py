@@ -523,9 +523,13 @@ def eval_cmd(store, split, preds, frames_sample, seed, mano, workers, scheduler,
 @click.option("--val-every", default=200, show_default=True, type=click.IntRange(1, None), help="Steps between validations and checkpoints.")
 @click.option("--log-every", default=10, show_default=True, type=click.IntRange(1, None))
 @click.option("--resume", is_flag=True, help="Continue RUN/last.pt (optimiser, step, epoch position, RNG).")
+@click.option("--overwrite", is_flag=True,
+              help="Replace the previous hoi run in RUN (its config.json, log.jsonl, last.pt, best.pt); a folder "
+                   "hoi did not write is refused even so.")
 @click.option("--quiet", is_flag=True, help="No progress display.")
 def train_cmd(store, view, out, train_split, val_split, model_name, preset, config_file, spatial, temporal, anchor, steps, epochs,
-              batch_size, lr, weight_decay, device, amp, workers, seed, val_every, log_every, resume, quiet):
+              batch_size, lr, weight_decay, device, amp, workers, seed, val_every, log_every, resume, overwrite,
+              quiet):
     """Train a refiner on STORE: windows of VIEW (input) against the clean view (target).
 
     \b
@@ -551,7 +555,10 @@ def train_cmd(store, view, out, train_split, val_split, model_name, preset, conf
                       epochs=epochs, batch_size=batch_size, lr=lr,
                       weight_decay=weight_decay, device=device, amp=amp, workers=workers, seed=seed,
                       val_every=val_every, log_every=log_every)
-    res = train(cfg, resume=resume, show_progress=False if quiet else None, log=lambda m: click.echo(m, err=True))
+    if resume and overwrite:
+        raise click.UsageError("--resume and --overwrite exclude each other")
+    res = train(cfg, resume=resume, overwrite=overwrite, show_progress=False if quiet else None,
+                log=lambda m: click.echo(m, err=True))
     click.echo(f"run {res['out']}: step {res['step']}, best val MPJPE {res['best_val_mpjpe_mm']:.2f} mm")
 
 
@@ -661,13 +668,15 @@ def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations
 @click.option("--sequence", required=True, help="A sequences/name of the split, e.g. s1/mug_drink_1.")
 @click.option("--views", default="clean", show_default=True,
               help="Comma-separated views, e.g. clean,perturbed/balanced,predictions/hst.")
-@click.option("--out", required=True, type=click.Path(dir_okay=False),
+@click.option("--out", required=True, type=click.Path(),
               help="FILE.html: an offline interactive page; FILE.png: a grid of chosen frames x views; "
-                   "FILE.gif: an animation (offscreen renders, no display needed).")
+                   "FILE.gif: an animation (offscreen renders, no display needed). An existing file is replaced "
+                   "when it is of that format (a page of hoi show, a PNG, a GIF); never a link or a folder.")
 @click.option("--frames", default=None, help="PNG/GIF: comma-separated frame indices within the sequence (0-based).")
 @click.option("--width", default=480, show_default=True, type=click.IntRange(64, 4096), help="PNG/GIF cell width.")
 @click.option("--height", default=360, show_default=True, type=click.IntRange(64, 4096), help="PNG/GIF cell height.")
-def show_cmd(store, split, sequence, views, out, frames, width, height):
+@click.option("--overwrite", is_flag=True, help="Replace an existing --out file that is not of its format.")
+def show_cmd(store, split, sequence, views, out, frames, width, height, overwrite):
     """Look at a sequence: the object and the hand of each view, side by side, contacts
     (within 2 mm) in red, per-frame MPJPE against the clean view.
 
@@ -680,7 +689,7 @@ def show_cmd(store, split, sequence, views, out, frames, width, height):
     if out.endswith(".html"):
         from pipelines.viewer import build_html
 
-        res = build_html(store, split=split, sequence=sequence, views=view_list, out=out)
+        res = build_html(store, split=split, sequence=sequence, views=view_list, out=out, overwrite=overwrite)
         click.echo(f"wrote {res['path']} ({res['bytes'] / 1e6:.1f} MB, {res['frames']} frames, views: "
                    f"{', '.join(res['views'])}); open it in any browser, offline")
         return
@@ -693,7 +702,7 @@ def show_cmd(store, split, sequence, views, out, frames, width, height):
     except ValueError:
         raise click.BadParameter(f"{frames!r}: comma-separated integers", param_hint="--frames") from None
     res = show_sequence(store, split=split, sequence=sequence, views=view_list, out=out, frames=picked,
-                        width=width, height=height)
+                        width=width, height=height, overwrite=overwrite)
     click.echo(f"wrote {res['path']} ({res['bytes'] / 1e3:.0f} KB, {res['width']}x{res['height']}, "
                f"{res['image_frames']} image frame(s))")
 
@@ -702,8 +711,10 @@ def show_cmd(store, split, sequence, views, out, frames, width, height):
 @click.argument("run", required=False, type=click.Path())
 @click.option("--eval", "eval_json", default=None, type=click.Path(),
               help="A JSON file written by `hoi eval --json` (bar chart per metric) instead of a run.")
-@click.option("--out", required=True, type=click.Path(dir_okay=False), help="PNG to write.")
-def plot_cmd(run, eval_json, out):
+@click.option("--out", required=True, type=click.Path(),
+              help="PNG to write (an existing PNG is replaced; never a link or a folder).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing --out file that is not a PNG.")
+def plot_cmd(run, eval_json, out, overwrite):
     """Training and validation curves of RUN (from RUN/log.jsonl), or with --eval a bar chart
     of the metrics per view.
 
@@ -716,7 +727,7 @@ def plot_cmd(run, eval_json, out):
 
     if bool(run) == bool(eval_json):
         raise click.UsageError("give a RUN folder or --eval FILE (one of them)")
-    res = plot_eval(eval_json, out) if eval_json else plot_run(run, out)
+    res = plot_eval(eval_json, out, overwrite=overwrite) if eval_json else plot_run(run, out, overwrite=overwrite)
     click.echo(f"wrote {res['path']} ({res['width']}x{res['height']})")
 
 

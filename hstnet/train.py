@@ -239,10 +239,13 @@ def validate(model, loader, regressor, device, amp: bool) -> dict:
     return {"val_mpjpe_mm": 1000 * sj / max(n, 1), "val_mpvpe_mm": 1000 * sv / max(n, 1), "val_frames": n}
 
 
-def train(cfg: TrainConfig, *, resume: bool = False, show_progress: bool | None = None, log=print,
-          _stop_after: int | None = None) -> dict:
+def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, show_progress: bool | None = None,
+          log=print, _stop_after: int | None = None) -> dict:
     """Run (or resume) a training run; returns the last logged metrics.
 
+    ``cfg.out`` must be new, empty or a previous hoi run (:func:`pipelines.outputs.check_run_out`);
+    a previous run is continued with ``resume`` or, with ``overwrite``, its files are replaced
+    once the store and the model have been checked (a refused run leaves the old one whole).
     ``_stop_after`` (tests) stops after that many optimiser steps in this call, as a kill would.
     """
     rank, world, local_rank = _dist()
@@ -255,8 +258,14 @@ def train(cfg: TrainConfig, *, resume: bool = False, show_progress: bool | None 
         if device.type == "cuda":
             device = torch.device("cuda", local_rank)
             torch.cuda.set_device(device)
+    from pipelines.outputs import check_run_out, clear_run, write_run_config
+
+    if resume and overwrite:
+        raise HoiError(f"{cfg.out}: --resume and --overwrite exclude each other")
     out = Path(cfg.out)
     last = out / "last.pt"
+    # a link, a file, a store, a folder of someone else's files: refused, whatever the flags
+    replacing = check_run_out(out, resume=resume, overwrite=overwrite) == "run" and overwrite
     resume_state = None
     if resume and not last.exists():
         # killed before its first checkpoint: nothing to continue, so start at step 0
@@ -267,7 +276,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, show_progress: bool | None 
         if not _same_run(resume_state.get("train_config", {}), cfg):
             raise HoiError(f"{last}: field 'train_config': this run was started with other options; "
                            "use the same options or another --out")
-    elif last.exists():
+    elif last.exists() and not replacing:
         raise HoiError(f"{out}: a run already exists here; use --resume to continue it or another --out")
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
@@ -319,7 +328,11 @@ def train(cfg: TrainConfig, *, resume: bool = False, show_progress: bool | None 
                 "world_size": world, "parameters": sum(p.numel() for p in model.parameters()),
                 "hoi": store_attrs.get("created_by")}
     if rank == 0:
-        (out / "config.json").write_text(json.dumps(st.json_safe(run_info), indent=2, sort_keys=True))
+        if replacing:  # --overwrite: the previous run's files go only now that this run is set up
+            kept = clear_run(out)
+            if kept:
+                log(f"{out}: replaced the previous run; kept files hoi train did not write: {', '.join(kept)}")
+        write_run_config(out, json.dumps(st.json_safe(run_info), indent=2, sort_keys=True))
 
     def checkpoint(path: Path, extra: dict | None = None) -> None:
         state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step, "epoch": epoch,

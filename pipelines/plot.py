@@ -9,6 +9,8 @@ from pathlib import Path
 
 from hoidata.errors import InputError
 
+from .outputs import check_file_out
+
 EVAL_METRICS = [("mpjpe_mm", "MPJPE (mm)"), ("mpvpe_mm", "MPVPE (mm)"), ("iv_cm3", "IV (cm³)"),
                 ("ciou_pct", "C-IoU (%)"), ("pd_mm", "PD (mm)"), ("accel_mm", "Accel (mm)")]
 
@@ -61,11 +63,13 @@ def read_log(run_dir) -> tuple[list[dict], list[dict]]:
     return train, val
 
 
-def plot_run(run_dir, out) -> dict:
+def plot_run(run_dir, out, *, overwrite: bool = False) -> dict:
     """Training loss (log y) and validation MPJPE/MPVPE against step, side by side, as PNG.
 
-    Returns ``{"path", "bytes", "width", "height", "train_points", "val_points"}``.
+    Returns ``{"path", "bytes", "width", "height", "train_points", "val_points"}``. An existing
+    ``out`` that is not a PNG needs ``overwrite`` (:func:`pipelines.outputs.check_file_out`).
     """
+    check_file_out(out, overwrite=overwrite)
     train, val = read_log(run_dir)
     if not train and not val:
         raise InputError(Path(run_dir) / "log.jsonl", None, "no loss or validation lines to plot")
@@ -102,12 +106,14 @@ def plot_run(run_dir, out) -> dict:
     return res
 
 
-def plot_eval(eval_json, out) -> dict:
+def plot_eval(eval_json, out, *, overwrite: bool = False) -> dict:
     """Grouped bars (one panel per metric, one bar per view) of a ``hoi eval --json`` file.
 
     Metrics absent from every view are left out; a missing/NaN value has no bar.
-    Returns ``{"path", "bytes", "width", "height", "views", "metrics"}``.
+    Returns ``{"path", "bytes", "width", "height", "views", "metrics"}``. An existing ``out``
+    that is not a PNG needs ``overwrite`` (:func:`pipelines.outputs.check_file_out`).
     """
+    check_file_out(out, overwrite=overwrite)
     path = Path(eval_json)
     try:
         data = json.loads(path.read_text())

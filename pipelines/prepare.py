@@ -33,6 +33,7 @@ from hoidata.objects import ObjectTable, build_object_table
 from hoidata import store as st
 
 from .framewriter import SplitWriter
+from .outputs import check_store_out, remove_store_debris
 from .ledger import read_ledger, remove_all_ledgers, remove_ledger, remove_partial_writes, write_ledger
 from hoidata.nearest import delaunay_graph
 from hoidata.progress import progress_bar
@@ -185,10 +186,11 @@ def _params_hash(params: PrepareParams, mano_sha: dict) -> str:
 def _remove_store(path: str) -> None:
     # marked incomplete first: a reader opening the store while its files go is refused,
     # it never finds the old store complete with chunks missing (fill values)
-    try:
-        st.set_hoi_attrs(st.open_store(path, mode="r+", require_complete=False), complete=False, writing=True)
-    except HoiError:
-        pass
+    # and only a store that is provably hoi's (root attrs 'hoi'), never through a link:
+    # anything else raises before a byte changes
+    if "://" not in path or path.startswith("file://"):
+        check_store_out(path)
+    st.set_hoi_attrs(st.open_store(path, mode="r+", require_complete=False), complete=False, writing=True)
     if "://" in path and not path.startswith("file://"):
         import fsspec
 
@@ -205,17 +207,18 @@ def _fresh_store(out: str, attributes: dict):
     Local stores are built beside ``out`` and renamed into place, so a kill at any moment
     leaves no store, the old one or the new one with its root attrs, never a folder of
     debris that --resume would refuse as 'not a hoi store' (zarr's mode="w" deletes the old
-    files one by one, then writes zarr.json). Leftovers of a killed replacement are removed.
+    files one by one, then writes zarr.json). Leftovers of a killed replacement are removed
+    when they are provably hoi's (:func:`pipelines.outputs.remove_store_debris`); what is at
+    ``out`` is checked again (:func:`pipelines.outputs.check_store_out`): only an empty
+    folder or a hoi store is ever replaced.
     """
-    import glob
-
     import zarr
 
     if "://" in out and not out.startswith("file://"):
         return zarr.open_group(out, mode="w", attributes=attributes)
     base = (out[len("file://"):] if out.startswith("file://") else out).rstrip("/")
-    for debris in glob.glob(glob.escape(base) + ".hoi-tmp-*"):
-        shutil.rmtree(debris, ignore_errors=True)
+    check_store_out(base)
+    remove_store_debris(base)
     tmp = f"{base}.hoi-tmp-{uuid.uuid4().hex[:8]}"
     zarr.open_group(tmp, mode="w", attributes=attributes)
     old = None
@@ -329,6 +332,7 @@ def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os
     simulate a crash between writes.
     """
     params = params or PrepareParams()
+    check_store_out(out)  # a refused --out fails before any input is read (run_prepare checks again)
     groot = find_grab_root(root)
     log(f"GRAB root: {groot.root} (given as {groot.found_as})")
     files = groot.sequences(list(params.subjects) or None)
@@ -399,10 +403,10 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
     def specs_of(split: str) -> dict:
         extra = plan.extra_splits.get(split)
         return extra["specs"] if extra else st.frame_specs(plan.pose_dim)
-    # the store: fresh, resumed or refused
-    exists = st.store_exists(out)
-    if not exists and os.path.isdir(out) and os.listdir(out):
-        raise StoreError(f"{out}: exists and is not a hoi store; refusing to write into it")
+    # the store: fresh, resumed or refused. Only a hoi store is ever replaced or resumed: a
+    # link, a file, a foreign folder or Zarr store, a path inside a store are refused untouched
+    place = check_store_out(out)
+    exists = place == "store" or (place == "remote" and st.store_exists(out))
     ledger = read_ledger(out) if exists else None
     if exists and not overwrite:
         group = st.open_store(out, mode="r+", require_complete=False)
@@ -423,6 +427,13 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
         if attrs.get("params_hash") != phash:
             raise StoreError(f"{out}: root attrs 'hoi.params_hash': the store was started with other "
                              "parameters or MANO files; use the same options or --overwrite")
+        views = [f"{s}/{v}" for s in st.split_groups(group) for v in st.list_views(group[s]) if v != "clean"]
+        if ledger is None and views:
+            # prepare never leaves an incomplete store with views: a resume would rebuild it
+            # from scratch and delete them
+            raise StoreError(f"{out}: root attrs 'hoi.complete': the store is incomplete but holds views "
+                             f"({', '.join(views[:3])}{', ...' if len(views) > 3 else ''}) that rebuilding it "
+                             "would delete, and no ledger to resume from; --overwrite rebuilds it anyway")
     else:
         if overwrite and exists:
             _remove_store(out)
@@ -707,6 +718,7 @@ def prepare_ho3d(root: str | os.PathLike, mano: str | os.PathLike, models: str |
     from hoidata.ho3d import find_ho3d_root, load_ycb_model, read_frame_list, read_meta
 
     params = params or PrepareParams(step=1, hands="right")
+    check_store_out(out)  # a refused --out fails before any input is read (run_prepare checks again)
     if params.hands != "right":
         raise InputError(root, "--hands", "HO3D has right hands only")
     if "evaluation" in params.splits:

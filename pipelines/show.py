@@ -9,6 +9,8 @@ import numpy as np
 
 from hoidata.errors import StoreError
 
+from .outputs import check_file_out
+
 HAND_RGB = {"clean": (224, 172, 140), "perturbed": (214, 160, 190), "predictions": (150, 200, 150)}
 OBJECT_RGB = (150, 170, 200)
 CONTACT_RGB = (220, 30, 30)
@@ -29,7 +31,7 @@ def _rows(arr, idx: np.ndarray) -> np.ndarray:
 
 def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
                   frames: list[int] | None = None, width: int = 480, height: int = 360,
-                  camera="front", fps: float = 10) -> dict:
+                  camera="front", fps: float = 10, overwrite: bool = False) -> dict:
     """Render ``sequence`` of ``split`` in ``views`` to ``out`` (``.png`` grid or ``.gif``).
 
     ``frames`` are indices 0..n-1 within the sequence (default: 3 evenly spaced for a PNG,
@@ -38,6 +40,8 @@ def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
     the views side by side. Hand vertices within 2 mm of the object's mesh vertices or of its
     stored surface samples (``objects/points``) are red.
     ``camera``: ``front``/``side``/``top`` or ``(azimuth_deg, elevation_deg)``.
+    ``out`` is never written through a link, over a folder or inside a store; an existing file
+    that is not an image of its format needs ``overwrite`` (:func:`pipelines.outputs.check_file_out`).
 
     Returns ``{"path", "bytes", "width", "height", "frames" (the sequence-local indices drawn),
     "image_frames" (1 for a PNG, the GIF's frame count), "views", "sequence", "split",
@@ -55,6 +59,7 @@ def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
     ext = os.path.splitext(out)[1].lower()
     if ext not in (".png", ".gif"):
         raise StoreError(f"{out}: output must end in .png or .gif")
+    check_file_out(out, overwrite=overwrite)
     if not views:
         raise StoreError("no views given (e.g. clean, perturbed/<name>, predictions/<name>)")
     g = st.open_store(p)

@@ -8,14 +8,18 @@ from hoidata.synth.grab import write_grab_root
 
 from hoidata.progress import progress_bar
 
+from .outputs import check_root_out
+
 
 def synth_grab(out: str | os.PathLike, *, subjects: int = 2, sequences_per_subject: int = 6,
                frames: int = 480, seed: int = 0, full_size: bool = False,
                show_progress: bool | None = None) -> dict:
     """Write a synthetic GRAB root (``grab/``, ``tools/``, ``mano/``) at ``out``.
 
-    Returns the generator's summary (paths, counts, seed).
+    Returns the generator's summary (paths, counts, seed). ``out`` must be new, empty or a
+    synthetic root written before (:func:`pipelines.outputs.check_root_out`).
     """
+    check_root_out(out)
     total = subjects * sequences_per_subject
     with progress_bar("synth grab", total, unit="sequences", enabled=show_progress) as advance:
         summary = write_grab_root(out, subjects=subjects, sequences_per_subject=sequences_per_subject,
@@ -29,6 +33,7 @@ def synth_ho3d(out: str | os.PathLike, *, sequences: int = 3, frames: int = 300,
     """Write a synthetic HO3D v3-layout root (train/, evaluation/, models/, mano/) at ``out``."""
     from hoidata.synth.ho3d import write_ho3d_root
 
+    check_root_out(out)  # new, empty or a synthetic root written before
     summary = write_ho3d_root(out, sequences=sequences, frames=frames, seed=seed)
     mark_synthetic(out, {k: v for k, v in summary.items() if isinstance(v, (int, float, str))})
     return summary

@@ -22,6 +22,8 @@ from hoidata.errors import StoreError
 from hoidata.metrics import contact_masks
 from hoidata.mano import load_mano, resolve_mano
 
+from .outputs import check_file_out
+
 QUANTUM = 5e-5  # metres per int16 step: +-1.6 m around the sequence's mean
 
 
@@ -41,8 +43,11 @@ def sequence_frames(group, split: str, sequence: str) -> np.ndarray:
 
 
 def build_html(path: str | os.PathLike, *, split: str, sequence: str, views: list[str], out: str | os.PathLike,
-               contact_mm: float = 2.0) -> dict:
-    """Write the page; returns ``{"path", "bytes", "frames", "views"}``."""
+               contact_mm: float = 2.0, overwrite: bool = False) -> dict:
+    """Write the page; returns ``{"path", "bytes", "frames", "views"}``. An existing ``out`` that is
+    not a page of hoi show needs ``overwrite``; a link, a folder or a path in a store is refused
+    (:func:`pipelines.outputs.check_file_out`)."""
+    check_file_out(out, overwrite=overwrite)
     p = os.fspath(path)
     g = st.open_store(p)
     sg = st.split_group(g, split, p, "hoi show draws the clean hand beside the views")
