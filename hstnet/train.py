@@ -436,7 +436,10 @@ def _truncate_log(path: Path, step: int) -> None:
     """Drop log lines past ``step`` (written after the checkpoint a resume starts from)."""
     if not path.exists():
         return
-    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln).get("step", 0) <= step]
+    from hoidata.runlog import read_run_log
+
+    # a damaged line is a one-line error naming the file and the line (a torn last one is dropped)
+    keep = [text for _, rec, text in read_run_log(path) if rec.get("step", 0) <= step]
     path.write_text("".join(ln + "\n" for ln in keep))
 
 

@@ -41,20 +41,17 @@ def _save(fig, out) -> dict:
 
 
 def read_log(run_dir) -> tuple[list[dict], list[dict]]:
-    """``(train_lines, val_lines)`` of ``RUN/log.jsonl`` (bad lines, e.g. a torn last one, skipped)."""
+    """``(train_lines, val_lines)`` of ``RUN/log.jsonl``: a torn last line (a killed run) is left
+    out, any other damaged line is an error naming the file and the line
+    (:func:`hoidata.runlog.read_run_log`)."""
+    from hoidata.runlog import read_run_log
+
     path = Path(run_dir) / "log.jsonl"
     if not path.is_file():
         raise InputError(path, None, "no training log (is this a run directory of hoi train?)")
     train, val = [], []
-    for line in path.read_text().splitlines():
-        line = line.strip()
-        if not line:
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if not isinstance(rec, dict) or _num(rec.get("step")) is None:
+    for _, rec, _ in read_run_log(path):
+        if _num(rec.get("step")) is None:
             continue
         if _num(rec.get("val_mpjpe_mm")) is not None or _num(rec.get("val_mpvpe_mm")) is not None:
             val.append(rec)
