@@ -374,6 +374,9 @@ def view_path(view: str) -> str:
     kind = view.split("/", 1)[0]
     if kind not in VIEW_KINDS or "/" not in view:
         raise StoreError(f"view {view!r}: a view is 'clean', 'perturbed/<name>' or 'predictions/<name>'")
+    name = view.split("/", 1)[1]
+    if not _VIEW_NAME.fullmatch(name):
+        check_view_name(name, f"view {view!r}: name")
     return view
 
 
@@ -383,9 +386,6 @@ def open_view(split_group, view: str, store_path: str = "", require_complete: bo
         vp = view_path(view)
     except StoreError as err:
         raise StoreError(f"{store_path}: {err}" if store_path else str(err)) from None
-    name = view.split("/", 1)[1]
-    if not _VIEW_NAME.fullmatch(name):
-        check_view_name(name, f"view {view!r}: name")
     if not vp:
         return split_group
     try:

@@ -135,15 +135,6 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     return ckpt
 
 
-def model_from_checkpoint(ckpt: dict, path: str = "checkpoint"):
-    """Rebuild the model of a checkpoint and load its weights."""
-    for key in ("model_name", "model_config", "model", "template"):
-        if key not in ckpt:
-            raise HoiError(f"{path}: field {key!r}: missing (not a hoi training checkpoint)")
-    template = ckpt["template"]
-    from .registry import available_models
-
-    if ckpt["model_name"] not in available_models():
 #: Bytes a checkpoint's model may take beyond its saved weights (buffers that are not
 #: saved, e.g. position encodings of ``window x d_model``): 256 MiB.
 MODEL_SLACK_BYTES = 256 << 20
@@ -197,6 +188,15 @@ def _check_config_fits_weights(ckpt: dict, config: dict, path) -> None:
                        f"{held / 1e6:,.1f} MB of weights (refused before building it)")
 
 
+def model_from_checkpoint(ckpt: dict, path: str = "checkpoint"):
+    """Rebuild the model of a checkpoint and load its weights."""
+    for key in ("model_name", "model_config", "model", "template"):
+        if key not in ckpt:
+            raise HoiError(f"{path}: field {key!r}: missing (not a hoi training checkpoint)")
+    template = ckpt["template"]
+    from .registry import available_models
+
+    if ckpt["model_name"] not in available_models():
         raise HoiError(f"{path}: field 'model_name': {ckpt['model_name']!r} is not a registered model "
                        f"(available: {', '.join(sorted(available_models()))})")
     config = dict(ckpt["model_config"])
@@ -206,6 +206,7 @@ def _check_config_fits_weights(ckpt: dict, config: dict, path) -> None:
         from .model import HSTNetConfig
 
         config = {**HSTNetConfig().to_dict(), **config}
+    _check_config_fits_weights(ckpt, config, path)
     try:
         model, _ = build_model(ckpt["model_name"], config, template)
     except (KeyError, TypeError, ValueError, AssertionError) as err:
@@ -215,7 +216,6 @@ def _check_config_fits_weights(ckpt: dict, config: dict, path) -> None:
         model.load_state_dict(ckpt["model"])
     except RuntimeError as err:
         raise HoiError(f"{path}: field 'model': weights do not fit the {ckpt['model_name']} config "
-    _check_config_fits_weights(ckpt, config, path)
                        f"({' '.join(str(err).split())[:160]})") from None
     return model
 
