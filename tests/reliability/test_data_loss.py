@@ -122,10 +122,14 @@ def test_prepare_out_foreign_folder(grab_in, tmp_path):
     (out / "sub").mkdir(parents=True)
     (out / "sub" / "a.npy").write_bytes(b"\x93NUMPY" + b"0" * 64)
     (out / "README").write_text("mine\n")
+    (out / "old.zarr").mkdir()  # a hoi store inside --out does not make --out one
+    (out / "old.zarr" / "zarr.json").write_text(json.dumps({"zarr_format": 3, "node_type": "group",
+                                                            "attributes": {"hoi": {"schema": 1}}}))
     before, parent = _state(out), _listing(tmp_path)
     msg = _refused(grab_in + ["--out", out, "--overwrite"], tmp_path, str(out), "--out", "not a hoi store")
     assert _state(out) == before and _listing(tmp_path) == parent
-    _guard("prepare-out-foreign-folder", "--out is a non-empty folder that is not a store, with --overwrite",
+    _guard("prepare-out-foreign-folder", "--out is a folder that is not a store (files, a store inside it), with "
+           "--overwrite",
            "hoi prepare grab ROOT --mano M --out data --overwrite", msg, "every file of the folder")
 
 
