@@ -442,6 +442,10 @@ def load_mesh(path: str | os.PathLike, source: str | os.PathLike | None = None, 
         raise InputError(os.fspath(path), field_name, "not a triangle mesh (no vertices or faces)")
     if not np.all(np.isfinite(mesh.vertices)):
         raise InputError(os.fspath(path), field_name, "vertices hold NaN or inf")
+    from .objects import check_mesh
+
+    # faces inside the vertices, coordinates a float32 store holds, a surface to sample
+    check_mesh(mesh.vertices, mesh.faces, os.fspath(path), field_name)
     del src
     return mesh
 

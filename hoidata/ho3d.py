@@ -298,7 +298,9 @@ def load_ycb_model(models_dir: str | os.PathLike, obj_name: str) -> tuple[np.nda
         raise InputError(path, "vertices", "hold NaN or inf")
     if f.ndim != 2 or f.shape[1] != 3 or f.min() < 0 or f.max() >= len(v):
         raise InputError(path, "faces", "not triangles indexing the vertices")
-    return v, f
+    from .objects import check_mesh
+
+    return check_mesh(v, f, path, "YCB model")  # coordinates a float32 store holds, a surface to sample
 
 
 def ho3d_to_store_pose(R_col: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

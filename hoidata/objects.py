@@ -10,6 +10,42 @@ import numpy as np
 from .geometry import mirror_faces, mirror_points
 
 
+#: Largest vertex coordinate (metres) of a mesh hoi reads: no hand or hand-held object is a
+#: kilometre across, and much larger values overflow float32 (the store's dtype) to inf.
+MAX_MESH_COORD_M = 1000.0
+
+
+def check_mesh(vertices, faces, path, field: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices (V,3) float64, faces (F,3) int64)`` of a mesh file, or an :class:`InputError`
+    naming ``path`` and ``field``: vertices that are not finite or beyond
+    :data:`MAX_MESH_COORD_M`, faces that are not triangles of its vertices, or no surface
+    (every triangle degenerate: nothing to sample, no closest point)."""
+    from .errors import InputError
+
+    src = str(path)
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or not len(v):
+        raise InputError(src, field, f"vertices: expected (V, 3), got {tuple(v.shape)}")
+    if not np.all(np.isfinite(v)):
+        raise InputError(src, field, "vertices hold NaN or inf")
+    big = float(np.abs(v).max())
+    if big > MAX_MESH_COORD_M:
+        raise InputError(src, field, f"a vertex coordinate of {big:.3g} m: beyond {MAX_MESH_COORD_M:g} m, "
+                                     "absurd for a hand or a hand-held object (hoidata.objects.MAX_MESH_COORD_M)")
+    if f.ndim != 2 or f.shape[1] != 3 or not len(f) or f.dtype.kind not in "iu":
+        raise InputError(src, field, f"faces: expected integer triangles (F, 3), got {f.dtype} {tuple(f.shape)}")
+    f = f.astype(np.int64)
+    if f.min() < 0 or f.max() >= len(v):
+        raise InputError(src, field, f"faces: vertex index {int(f.max() if f.max() >= len(v) else f.min())} "
+                                     f"outside the {len(v)} vertices")
+    tri = v[f]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    if not np.any(area2 > 0):
+        raise InputError(src, field, f"zero surface area (all {len(f)} triangles are degenerate)")
+    return v, f
+
+
 def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Area-weighted uniform samples on a triangle mesh.
 
