@@ -15,6 +15,7 @@ import traceback
 import click
 
 from hoidata import __version__
+from hoidata import checks as B  # the bounds of the float options
 from hoidata.errors import HoiError
 
 
@@ -50,6 +51,43 @@ class HoiGroup(click.Group):
 def _debug(ctx: click.Context) -> bool:
     root = ctx.find_root()
     return bool((root.obj or {}).get("debug"))
+
+
+class FiniteFloat(click.ParamType):
+    """A float option that refuses NaN, infinities and values outside ``[min, max]`` (``min_open``
+    / ``max_open``: strict bounds) with click's usage error (exit 2). ``click.FloatRange``
+    accepts ``nan`` (it compares false with every bound), which then reached the commands and
+    their attrs (``NaN`` in zarr.json is not JSON)."""
+
+    name = "float"
+
+    def __init__(self, min: float | None = None, max: float | None = None, min_open: bool = False,
+                 max_open: bool = False):
+        self.min, self.max, self.min_open, self.max_open = min, max, min_open, max_open
+
+    def convert(self, value, param, ctx):
+        from hoidata.checks import describe_range
+
+        try:
+            x = float(value)
+        except (TypeError, ValueError, OverflowError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if x != x or x in (float("inf"), float("-inf")):
+            self.fail(f"{value!r} is not a finite number (NaN and infinities are refused)", param, ctx)
+        lo, hi = self.min, self.max
+        if (lo is not None and (x < lo or (self.min_open and x == lo))) or \
+                (hi is not None and (x > hi or (self.max_open and x == hi))):
+            self.fail(f"{x:g} is not in the range {describe_range(lo, hi, self.min_open, self.max_open)}",
+                      param, ctx)
+        return x
+
+    def get_metavar(self, param, ctx=None):  # click >= 8.2 passes ctx
+        from hoidata.checks import describe_range
+
+        return f"FLOAT {describe_range(self.min, self.max, self.min_open, self.max_open)}"
+
+    def __repr__(self) -> str:
+        return f"FiniteFloat({self.min}, {self.max})"
 
 
 #: errnos of a write that found no room: a full disk, a file-size limit (``ulimit -f``), a quota
@@ -234,7 +272,7 @@ def _echo_prepared(out: str, summary: dict) -> None:
               help="Keep every STEP-th source frame (120 fps -> 30 fps).")
 @click.option("--hands", default="both", show_default=True, type=click.Choice(["both", "right", "left"]),
               help="Hands to extract; left hands are mirrored (x -> -x) to the right-hand convention.")
-@click.option("--max-distance", default=0.15, show_default=True, type=click.FloatRange(0, None, min_open=True),
+@click.option("--max-distance", default=0.15, show_default=True, type=FiniteFloat(0, None, min_open=True),
               help="Drop frames whose wrist centre is farther than this from the object (metres).")
 @click.option("--points", default=8000, show_default=True, type=click.IntRange(16, 1_000_000),
               help="Object surface samples per object.")
@@ -288,8 +326,9 @@ def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window,
 @click.option("--models", required=True, type=click.Path(), help="YCB models folder: <objName>/textured_simple.obj.")
 @click.option("--out", required=True, type=click.Path(), help="Store to write (NAME.zarr).")
 @click.option("--step", default=1, show_default=True, type=click.IntRange(1, 100), help="Keep every STEP-th frame id.")
-@click.option("--fps", default=30.0, show_default=True, type=float, help="Source frame rate recorded in the store.")
-@click.option("--max-distance", default=0.15, show_default=True, type=click.FloatRange(0, None, min_open=True),
+@click.option("--fps", default=30.0, show_default=True, type=FiniteFloat(0, B.FPS_MAX, min_open=True),
+              help="Source frame rate recorded in the store.")
+@click.option("--max-distance", default=0.15, show_default=True, type=FiniteFloat(0, None, min_open=True),
               help="Drop frames whose wrist centre (evaluation split: the root joint) is farther than this "
                    "from the object (metres).")
 @click.option("--points", default=8000, show_default=True, type=click.IntRange(16, 1_000_000))
@@ -338,8 +377,8 @@ def prepare_ho3d_cmd(root, mano, models, out, step, fps, max_distance, points, w
     if resume and overwrite:
         raise click.UsageError("--resume and --overwrite exclude each other")
     params = PrepareParams(step=step, hands="right", max_distance=max_distance, points=points, window=window,
-                           stride=stride, splits=load_splits(splits_file), seed=seed, chunk=chunk, skip_bad=skip_bad,
-                           include_evaluation=include_evaluation)
+                           stride=stride, splits=load_splits(splits_file, "sequence"), seed=seed, chunk=chunk,
+                           skip_bad=skip_bad, include_evaluation=include_evaluation)
     log = (lambda *a, **k: None) if quiet else (lambda msg: click.echo(msg, err=True))
     summary = prepare_ho3d(root, mano, models, out, params=params, fps=fps, workers=workers, scheduler=scheduler,
                            resume=resume, overwrite=overwrite, show_progress=False if quiet else None, log=log)
@@ -353,9 +392,12 @@ def prepare_ho3d_cmd(root, mano, models, out, step, fps, max_distance, points, w
 @click.argument("store", type=click.Path())
 @click.option("--mode", required=True, type=click.Choice(["translation", "pose", "balanced"]),
               help="translation: sigma_t 0.01 m; pose: 0.3 on the PCA coefficients; balanced: 0.01 m, 0.05 rad, 0.3.")
-@click.option("--sigma-trans", type=float, default=None, help="Override the translation sigma (metres).")
-@click.option("--sigma-rot", type=float, default=None, help="Override the global-orientation sigma (radians).")
-@click.option("--sigma-pose", type=float, default=None, help="Override the hand-pose sigma (per PCA coefficient).")
+@click.option("--sigma-trans", type=FiniteFloat(0, B.SIGMA_TRANS_MAX_M), default=None,
+              help="Override the translation sigma (metres).")
+@click.option("--sigma-rot", type=FiniteFloat(0, B.SIGMA_ROT_MAX), default=None,
+              help="Override the global-orientation sigma (radians).")
+@click.option("--sigma-pose", type=FiniteFloat(0, B.SIGMA_POSE_MAX), default=None,
+              help="Override the hand-pose sigma (per PCA coefficient).")
 @click.option("--name", default=None, help="View name: perturbed/NAME (default: the mode).")
 @click.option("--seed", default=0, show_default=True, type=int,
               help="Noise seed; a frame's noise depends only on (seed, split, frame index).")
@@ -426,7 +468,7 @@ def features_cmd(store, view, anchor, splits, quiet):
 @click.option("--method", required=True, type=click.Choice(["identity", "gaussian", "savgol"]),
               help="identity (the input as is), a Gaussian filter or a Savitzky-Golay filter along time.")
 @click.option("--name", default=None, help="Output view predictions/NAME (default: the method).")
-@click.option("--sigma", default=2.0, show_default=True, type=click.FloatRange(0, None, min_open=True),
+@click.option("--sigma", default=2.0, show_default=True, type=FiniteFloat(0, B.GAUSS_SIGMA_MAX, min_open=True),
               help="Gaussian sigma, frames.")
 @click.option("--window", default=9, show_default=True, type=click.IntRange(3, 999),
               help="Savitzky-Golay window, frames (odd).")
@@ -514,8 +556,9 @@ def eval_cmd(store, split, preds, frames_sample, seed, mano, workers, scheduler,
 @click.option("--steps", default=None, type=click.IntRange(1, None), help="Optimiser steps (default: --epochs).")
 @click.option("--epochs", default=None, type=click.IntRange(1, None), help="Epochs when --steps is not given (default 1).")
 @click.option("--batch-size", default=32, show_default=True, type=click.IntRange(1, None))
-@click.option("--lr", default=3e-4, show_default=True, type=float, help="Adam learning rate.")
-@click.option("--weight-decay", default=1e-6, show_default=True, type=float)
+@click.option("--lr", default=3e-4, show_default=True, type=FiniteFloat(0, B.LR_MAX, min_open=True),
+              help="Adam learning rate.")
+@click.option("--weight-decay", default=1e-6, show_default=True, type=FiniteFloat(0, B.WEIGHT_DECAY_MAX))
 @click.option("--device", default="auto", show_default=True, type=click.Choice(["auto", "cpu", "cuda"]))
 @click.option("--amp", is_flag=True, help="Mixed precision (bfloat16 on CPU, float16 on CUDA).")
 @click.option("--workers", default=0, show_default=True, type=click.IntRange(0, 64), help="DataLoader workers.")
@@ -575,8 +618,10 @@ def train_cmd(store, view, out, train_split, val_split, model_name, preset, conf
               help="Fit MANO to the coarse vertices per clip (shape shared, smoothness terms).")
 @click.option("--iterations", default=200, show_default=True, type=click.IntRange(1, 100000),
               help="Post-optimisation: most Adam iterations per clip (stops earlier when the loss stalls).")
-@click.option("--w-accel", default=1.0, show_default=True, type=float, help="Post-optimisation joint-acceleration weight.")
-@click.option("--w-pose-vel", default=10.0, show_default=True, type=float, help="Post-optimisation pose-velocity weight.")
+@click.option("--w-accel", default=1.0, show_default=True, type=FiniteFloat(0, B.POSTOPT_WEIGHT_MAX),
+              help="Post-optimisation joint-acceleration weight.")
+@click.option("--w-pose-vel", default=10.0, show_default=True, type=FiniteFloat(0, B.POSTOPT_WEIGHT_MAX),
+              help="Post-optimisation pose-velocity weight.")
 @click.option("--stride", default=15, show_default=True, type=click.IntRange(1, 1000), help="Window stride, frames.")
 @click.option("--batch-size", default=16, show_default=True, type=click.IntRange(1, 4096))
 @click.option("--device", default="cpu", show_default=True, type=click.Choice(["cpu", "cuda"]))

@@ -31,6 +31,14 @@ HAND_KEYS = {"right": "rhand", "left": "lhand"}
 #: GRAB's contact labels are SMPL-X part ids (0 = none, hands 21-55); anything past this is not GRAB data.
 MAX_CONTACT_LABEL = 1023
 NPZ_GLOBALS = {**NUMPY_GLOBALS, **BUILTIN_GLOBALS}
+#: Largest |coordinate| (metres) a hand or object translation may have. The store keeps
+#: positions in float32, whose spacing is 7.6 um between 64 and 128 m (a store shifted by 90 m
+#: still passes ``hoi validate``'s 10 um feature check; at 1,000 m the spacing is 61 um and it
+#: fails; at 1e5 m, 7.8 mm, a hand's 778 vertices collapse onto a dozen x values). Capture
+#: volumes (GRAB's mocap room, HO3D's camera frame) are a few metres across: beyond 100 m a
+#: value is a unit or export error, not a hand.
+MAX_COORD_M = 100.0
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 _SEQ_NAME = re.compile(r"^[A-Za-z0-9]+_.+\.npz$")
 
 
@@ -258,8 +266,30 @@ def _get(d: Any, dotted: str, src: str) -> Any:
     return cur
 
 
-def _array(d: Any, dotted: str, src: str, shape: tuple, finite: bool = True) -> np.ndarray:
-    """Fetch ``dotted`` as a float64 array of ``shape`` (-1 = any length)."""
+def check_range(arr: np.ndarray, src: str, field_name: str, max_abs: float | None = None,
+                unit: str = "m", frames: bool = True) -> None:
+    """Values float32 cannot hold (the store's float32 arrays would read inf), and with
+    ``max_abs`` values beyond it (:data:`MAX_COORD_M`), are an :class:`InputError` naming the
+    first frame; ``arr`` is finite, frames along axis 0 (vectorised: one pass)."""
+    if not arr.size:
+        return
+    mag = np.abs(arr.reshape(arr.shape[0], -1) if arr.ndim else arr.reshape(1, 1)).max(axis=1)
+    checks = [(FLOAT32_MAX, "beyond float32's range (the store keeps float32: it would read inf)")]
+    if max_abs is not None:
+        checks.append((max_abs, f"beyond {max_abs:g} {unit}, absurd for a hand or an object (hoidata.grab."
+                                "MAX_COORD_M; float32 keeps too few digits there)"))
+    for bound, why in checks:
+        over = np.flatnonzero(mag > bound)
+        if len(over):
+            f = int(over[0])
+            at = f" at frame {f}" if frames else ""
+            raise InputError(src, field_name, f"{float(mag[f]):.3g}{at} is {why}")
+
+
+def _array(d: Any, dotted: str, src: str, shape: tuple, finite: bool = True,
+           max_abs: float | None = None) -> np.ndarray:
+    """Fetch ``dotted`` as a float64 array of ``shape`` (-1 = any length); finite values must fit
+    float32 and, with ``max_abs``, lie within it (:func:`check_range`)."""
     value = _get(d, dotted, src)
     try:
         arr = np.asarray(value)
@@ -274,6 +304,8 @@ def _array(d: Any, dotted: str, src: str, shape: tuple, finite: bool = True) -> 
     if finite and not np.all(np.isfinite(arr)):
         bad = int(np.flatnonzero((~np.isfinite(arr.reshape(arr.shape[0], -1))).any(axis=1))[0]) if arr.ndim else 0
         raise InputError(src, dotted, f"holds NaN or inf (first at frame {bad})")
+    if finite:
+        check_range(arr, src, dotted, max_abs)
     return arr
 
 
@@ -369,7 +401,7 @@ def read_grab_sequence(path: str | os.PathLike, root: GrabRoot, hands: tuple[str
         object_name=obj_name, intent=_str(d, "motion_intent", src), framerate=framerate, n_frames=T,
         object_mesh=root.resolve(_str(d, "object.object_mesh", src), src, "object.object_mesh"),
         object_rotvec=_array(d, "object.params.global_orient", src, (T, 3)),
-        object_transl=_array(d, "object.params.transl", src, (T, 3)),
+        object_transl=_array(d, "object.params.transl", src, (T, 3), max_abs=MAX_COORD_M),
     )
     file_obj = _str(d, "obj_name", src)
     if file_obj != obj_name:
@@ -379,7 +411,7 @@ def read_grab_sequence(path: str | os.PathLike, root: GrabRoot, hands: tuple[str
         seq.hands[hand] = GrabHand(
             global_orient=_array(d, f"{key}.params.global_orient", src, (T, 3)),
             hand_pose=_array(d, f"{key}.params.hand_pose", src, (T, n_comps)),
-            transl=_array(d, f"{key}.params.transl", src, (T, 3)),
+            transl=_array(d, f"{key}.params.transl", src, (T, 3), max_abs=MAX_COORD_M),
             vtemp=root.resolve(_str(d, f"{key}.vtemp", src), src, f"{key}.vtemp"),
         )
     contact = _get(d, "contact.object", src)

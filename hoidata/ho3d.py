@@ -38,6 +38,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from .errors import InputError
+from .grab import MAX_COORD_M, check_range
 from .safe_pickle import BUILTIN_GLOBALS, NUMPY_GLOBALS, load_pickle
 
 __all__ = [
@@ -127,8 +128,11 @@ def read_meta(path: str | os.PathLike) -> dict:
     return meta
 
 
-def _array(meta: dict, key: str, src: str, shapes: Iterable[tuple[int, ...]], target: tuple[int, ...]) -> np.ndarray:
-    """``meta[key]`` as a finite float64 array of shape ``target`` (any of ``shapes`` accepted)."""
+def _array(meta: dict, key: str, src: str, shapes: Iterable[tuple[int, ...]], target: tuple[int, ...],
+           max_abs: float | None = None) -> np.ndarray:
+    """``meta[key]`` as a finite float64 array of shape ``target`` (any of ``shapes`` accepted),
+    inside float32's range and, with ``max_abs`` (coordinates: :data:`hoidata.grab.MAX_COORD_M`),
+    within it."""
     if key not in meta:
         raise InputError(src, key, "missing")
     value = meta[key]
@@ -149,6 +153,9 @@ def _array(meta: dict, key: str, src: str, shapes: Iterable[tuple[int, ...]], ta
     arr = arr.astype(np.float64).reshape(target)
     if not np.all(np.isfinite(arr)):
         raise InputError(src, key, "holds NaN or inf")
+    mag = float(np.abs(arr).max()) if arr.size else 0.0
+    if mag > (max_abs if max_abs is not None else np.inf) or mag > np.finfo(np.float32).max:
+        check_range(arr.reshape(1, -1), src, key, max_abs, frames=False)  # one meta = one frame
     return arr
 
 
@@ -240,17 +247,17 @@ def read_ho3d_sequence(root: str | os.PathLike, seq: str, frame_ids: Iterable[in
         elif not np.allclose(cm, cam, rtol=1e-6, atol=1e-6):
             raise InputError(src, "camMat", f"differs from the camera matrix earlier in sequence {seq}")
         rotvecs.append(_array(meta, "objRot", src, [(3, 1), (3,), (1, 3)], (3,)))
-        trans.append(_array(meta, "objTrans", src, [(3,), (3, 1), (1, 3)], (3,)))
+        trans.append(_array(meta, "objTrans", src, [(3,), (3, 1), (1, 3)], (3,), MAX_COORD_M))
         if split == "train":
             hp = _array(meta, "handPose", src, [(48,), (1, 48)], (48,))
             poses.append(hp)
-            trs.append(_array(meta, "handTrans", src, [(3,), (1, 3)], (3,)))
+            trs.append(_array(meta, "handTrans", src, [(3,), (1, 3)], (3,), MAX_COORD_M))
             betas.append(_array(meta, "handBeta", src, [(10,), (1, 10)], (10,)))
-            j = _array(meta, "handJoints3D", src, [(21, 3)], (21, 3))
+            j = _array(meta, "handJoints3D", src, [(21, 3)], (21, 3), MAX_COORD_M)
             joints.append(j)
             roots.append(j[0])
         else:
-            roots.append(_array(meta, "handJoints3D", src, [(3,), (1, 3), (21, 3)], (-1, 3))[0])
+            roots.append(_array(meta, "handJoints3D", src, [(3,), (1, 3), (21, 3)], (-1, 3), MAX_COORD_M)[0])
             boxes.append(_array(meta, "handBoundingBox", src, [(4,), (1, 4)], (4,)))
         ids.append(i)
     n = len(ids)

@@ -30,6 +30,14 @@ class Sigmas:
     rot: float = 0.0
     pose: float = 0.0
 
+    def __post_init__(self):
+        # a NaN sigma makes every perturbed frame NaN; a negative one flips the noise's sign
+        # silently; both are recorded in the view's attrs (NaN there is not valid JSON)
+        from .checks import SIGMA_POSE_MAX, SIGMA_ROT_MAX, SIGMA_TRANS_MAX_M, check_number
+
+        for name, hi in (("trans", SIGMA_TRANS_MAX_M), ("rot", SIGMA_ROT_MAX), ("pose", SIGMA_POSE_MAX)):
+            object.__setattr__(self, name, check_number(getattr(self, name), f"--sigma-{name}", lo=0, hi=hi))
+
 
 #: The paper's tasks: translation (GRAB-T), pose (GRAB-R), balanced (GRAB-B, TOCH's 0.05 rad).
 MODES = {

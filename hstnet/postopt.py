@@ -44,6 +44,25 @@ class PostOptConfig:
     init_sigma: float = 2.0      # frames; Gaussian low-pass of the initial hand pose (0: as given)
     align_init: bool = True      # shift each frame's initial translation onto the coarse centroid
 
+    def __post_init__(self):
+        # recorded in the view's attrs (post_opt): NaN there would be invalid JSON, and a NaN
+        # weight or step turns every fitted hand into NaN
+        from hoidata.checks import POSTOPT_WEIGHT_MAX, check_number
+
+        for name in ("lr", "lr_transl"):
+            setattr(self, name, check_number(getattr(self, name), f"post_opt.{name}", lo=0, lo_open=True, hi=10.0))
+        for name in ("w_data", "w_accel", "w_pose_vel", "w_beta"):
+            flag = {"w_accel": "--w-accel", "w_pose_vel": "--w-pose-vel"}.get(name, f"post_opt.{name}")
+            setattr(self, name, check_number(getattr(self, name), flag, lo=0, hi=POSTOPT_WEIGHT_MAX))
+        self.tol = check_number(self.tol, "post_opt.tol", lo=0)
+        self.init_sigma = check_number(self.init_sigma, "post_opt.init_sigma", lo=0, hi=1000.0)
+        for name in ("iterations", "patience"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                from hoidata.errors import InputError
+
+                raise InputError(None, f"post_opt.{name}", f"expected a whole number >= 1, got {v!r}")
+
     def to_dict(self) -> dict:
         return asdict(self)
 

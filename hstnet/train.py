@@ -61,6 +61,15 @@ class TrainConfig:
     train_split: str = "train"
     val_split: str = "val"
 
+    def __post_init__(self):
+        # NaN passes every `> 0` test and would train to NaN weights and NaN in config.json
+        from hoidata.checks import LR_MAX, WEIGHT_DECAY_MAX, check_number
+
+        self.lr = check_number(self.lr, "--lr", lo=0, hi=LR_MAX, lo_open=True)
+        self.weight_decay = check_number(self.weight_decay, "--weight-decay", lo=0, hi=WEIGHT_DECAY_MAX)
+        if self.grad_clip is not None:
+            self.grad_clip = check_number(self.grad_clip, "grad_clip", lo=0, lo_open=True)
+
 
 def _device(name: str) -> torch.device:
     if name == "auto":

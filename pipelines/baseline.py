@@ -7,7 +7,8 @@ import os
 from hoidata import __version__
 from hoidata import store as st
 from hoidata.errors import StoreError
-from hoidata.smoothing import FRAMES, METHODS, smooth_clip_in_frame
+from hoidata.errors import InputError
+from hoidata.smoothing import FRAMES, check_params, effective_window, smooth_clip_in_frame
 
 from .framewriter import SplitWriter
 from hoidata.progress import progress_bar
@@ -43,8 +44,9 @@ def run_baseline(path: str | os.PathLike, *, view: str, method: str, name: str |
                  frame: str = "world", overwrite: bool = False, show_progress: bool | None = None) -> dict:
     """Smooth ``view`` clip by clip into ``predictions/<name>`` of each split, in the world's
     frame or (``frame="object"``) in the object's."""
-    if method not in METHODS:
-        raise StoreError(f"--method {method!r}: one of {', '.join(METHODS)}")
+    check_params(method, sigma=sigma, window=window, polyorder=polyorder)  # before the store is opened
+    if method == "gaussian":
+        sigma = float(sigma)
     if frame not in FRAMES:
         raise StoreError(f"--frame {frame!r}: one of {', '.join(FRAMES)}")
     p = os.fspath(path)
@@ -61,16 +63,35 @@ def run_baseline(path: str | os.PathLike, *, view: str, method: str, name: str |
         opts["sigma_frames"] = sigma
     if method == "savgol":
         opts.update(window=window, polyorder=polyorder)
+    # every input read is checked (a missing or damaged chunk is a one-line error naming it), and
+    # every split's inputs are looked at before any output view is begun (or replaced)
+    inputs = {}
+    for s in splits:
+        src = st.checked(st.open_view(group[s], view, p), p)
+        csg = st.checked(group[s], p)
+        lengths = csg["clips/length"][:]
+        if method == "savgol" and len(lengths) and effective_window(window, int(lengths.min())) - 1 <= polyorder:
+            n = int(lengths.min())
+            raise InputError(None, "--window", f"{window}: split {s!r} has a clip of {n} frames, where the window "
+                             f"shrinks to {effective_window(window, n)} frames (the largest odd number that fits), "
+                             f"which --polyorder {polyorder} fits exactly: that clip would come out unchanged; "
+                             "lower --polyorder")
+        for arr in PREDICTION_SPECS:  # every chunk present (one listing per array, nothing decoded)
+            src[arr].verify()
+        if frame == "object":
+            csg["object/rotation"].verify()
+            csg["object/translation"].verify()
+        inputs[s] = (src, csg, csg["clips/start"][:], lengths)
     total = sum(group[s]["hand/verts"].shape[0] for s in splits)
     with progress_bar(f"baseline {method}", total, unit="frames", enabled=show_progress) as advance:
         for s in splits:
             sg = group[s]
-            src = st.open_view(sg, view, p)
+            src, csg, starts, lengths = inputs[s]
             writer = begin_view(sg, out_view, {"kind": "prediction", "made_by": f"hoi {__version__} baseline",
                                                **opts}, overwrite, p)
-            for a, n in zip(sg["clips/start"][:], sg["clips/length"][:]):
+            for a, n in zip(starts, lengths):
                 sl = slice(int(a), int(a + n))
-                pose = ((sg["object/rotation"][sl], sg["object/translation"][sl]) if frame == "object"
+                pose = ((csg["object/rotation"][sl], csg["object/translation"][sl]) if frame == "object"
                         else (None, None))
                 writer.append({arr: smooth_clip_in_frame(src[arr][sl], method, *pose, sigma=sigma, window=window,
                                                          polyorder=polyorder) for arr in PREDICTION_SPECS})

@@ -40,7 +40,8 @@ def geometric_block(task: dict) -> dict:
     """Worker task: IV, PD and per-frame contact IoU of each view on some frames."""
     import zarr
 
-    g = zarr.open_group(task["store"], mode="r", use_consolidated=False)
+    # the client verified that every chunk exists; a chunk that does not decode is named here
+    g = st.checked(zarr.open_group(task["store"], mode="r", use_consolidated=False), task["store"], missing=False)
     sg = g[task["split"]]
     frames = np.asarray(task["frames"])
     objs = sg["frame/object"].get_orthogonal_selection((frames,))
@@ -93,12 +94,21 @@ def evaluate_store(path: str | os.PathLike, *, split: str = "test", views: list[
     F = sg["hand/verts"].shape[0]
     if F == 0:
         raise StoreError(f"{p}: split {split!r} has no frames")
+    # every read checked: a missing chunk (it reads as NaN / -1) or one that does not decode is a
+    # one-line error naming the array and its frames; the arrays the dask tasks read are verified here
+    sg = st.checked(sg, p)
+    vgs = {v: sg if v == "clean" else st.checked(sg.group[v], p) for v in views}
+    for name in ("frame/object", "object/rotation", "object/translation"):
+        sg[name].verify()
+    for v in views:
+        vgs[v]["hand/verts"].verify()
+        vgs[v]["hand/joints"].verify()
     chunk = sg["hand/verts"].chunks[0]
     cs, cl = sg["clips/start"][:], sg["clips/length"][:]
     gt_joints = sg["hand/joints"][:]
     res: dict[str, dict] = {}
     for v in views:
-        vg = sg if v == "clean" else sg[v]
+        vg = vgs[v]
         joints = vg["hand/joints"][:]
         vert_err = np.concatenate([M.per_frame_mpvpe(vg["hand/verts"][a:a + chunk], sg["hand/verts"][a:a + chunk])
                                    for a in range(0, F, chunk)])

@@ -64,6 +64,15 @@ class PrepareParams:
     skip_bad: bool = False
     include_evaluation: bool = False  # HO3D: also prepare the evaluation set (no hand ground truth)
 
+    def __post_init__(self):
+        # NaN passes `> 0` and filters out every frame; it would also be written into zarr.json
+        from hoidata.checks import check_number
+
+        object.__setattr__(self, "max_distance", check_number(self.max_distance, "--max-distance", lo=0,
+                                                              lo_open=True))
+        if self.splits:
+            check_splits(self.splits, "--splits")
+
     def protocol(self) -> ProtocolParams:
         return ProtocolParams(step=self.step, max_distance=self.max_distance, window=self.window, stride=self.stride)
 
@@ -79,24 +88,86 @@ class PrepareParams:
         return st.json_safe(d)
 
 
-def load_splits(path: str | os.PathLike | None) -> dict[str, list[str]]:
-    """Read a ``--splits`` JSON file (split -> object names); None -> the default split."""
+#: Root groups of a store besides the splits (hoidata/store.py): a split of that name would be
+#: written into them, and readers would not list it as a split.
+RESERVED_SPLIT_NAMES = ("objects",)
+
+
+def load_splits(path: str | os.PathLike | None, what: str = "object") -> dict[str, list[str]]:
+    """Read a ``--splits`` JSON file (split -> ``what`` names: objects for GRAB, sequences for
+    HO3D); None -> the default split.
+
+    Refused with a one-line :class:`InputError` naming the file and the split: ``{}``, a split
+    named twice, a name that is no identifier or is a store group (``objects``), two names that
+    differ only in case, a split listing nothing, and a name listed in two splits.
+    """
     if path is None:
         return {}
+
+    def no_duplicates(pairs):
+        out = {}
+        for k, v in pairs:
+            if k in out:
+                raise InputError(path, k, "split named twice in the file (JSON keeps only the last)")
+            out[k] = v
+        return out
+
     try:
         with open(path) as fh:
-            data = json.load(fh)
+            data = json.load(fh, object_pairs_hook=no_duplicates)
     except OSError as err:
         raise InputError(path, None, f"cannot read splits file: {err.strerror or err}") from None
     except ValueError as err:
         raise InputError(path, None, f"not JSON: {err}") from None
     if not isinstance(data, dict) or not all(isinstance(v, list) and all(isinstance(x, str) for x in v)
                                              for v in data.values()):
-        raise InputError(path, None, "expected a JSON object mapping split name -> list of object names")
-    for name in data:
-        if not name.isidentifier():
-            raise InputError(path, name, "split names must be simple identifiers (train, val, test, ...)")
+        raise InputError(path, None, f"expected a JSON object mapping split name -> list of {what} names")
+    if not data:
+        raise InputError(path, None, f"no splits (an empty object); list {what} names per split, or leave "
+                                     "--splits out for the default split")
+    check_splits(data, path, what)
     return {k: list(v) for k, v in data.items()}
+
+
+def check_splits(data: dict, source: str | os.PathLike = "splits", what: str = "object") -> None:
+    """The checks of :func:`load_splits` on a split mapping (also run on ``PrepareParams.splits``
+    given through the Python API)."""
+    owner: dict[str, str] = {}
+    folded: dict[str, str] = {}
+    for name, names in data.items():
+        if not name.isidentifier():
+            raise InputError(source, name, "split names must be simple identifiers (train, val, test, ...)")
+        if name in RESERVED_SPLIT_NAMES:
+            raise InputError(source, name, f"the name of the store's {name}/ group; name the split otherwise")
+        if name.lower() in folded:
+            raise InputError(source, name, f"differs from split {folded[name.lower()]!r} only in case (one folder "
+                                           "on case-insensitive file systems)")
+        folded[name.lower()] = name
+        if not isinstance(names, (list, tuple)) or not all(isinstance(x, str) for x in names):
+            raise InputError(source, name, f"expected a list of {what} names")
+        if not names:
+            raise InputError(source, name, f"lists no {what}s")
+        for x in names:
+            if owner.get(x, name) != name:
+                raise InputError(source, name, f"{what} {x!r} is also in split {owner[x]!r}: each {what} "
+                                               "belongs to one split")
+            owner[x] = name
+
+
+def check_split_coverage(splits: dict[str, list[str]], found, what: str = "object", log=print) -> None:
+    """``--splits`` against the names the source holds: a split none of whose names is there
+    would be empty, a one-line :class:`InputError`; names that are not there are one warning
+    line per split (a split file shared by several roots or ``--subjects`` may list more)."""
+    found = set(found)
+    for split, names in (splits or {}).items():
+        unknown = [n for n in names if n not in found]
+        if len(unknown) == len(names):
+            have = ", ".join(sorted(found)[:12]) + (", ..." if len(found) > 12 else "")
+            raise InputError("--splits", split, f"names no {what} of this source ({', '.join(unknown[:6])}"
+                                                f"{', ...' if len(unknown) > 6 else ''}); {what}s here: {have}")
+        if unknown:
+            log(f"warning: --splits: split {split!r}: {len(unknown)} {what}(s) not in this source, ignored: "
+                f"{', '.join(unknown[:6])}{', ...' if len(unknown) > 6 else ''}")
 
 
 def split_of(object_name: str, splits: dict[str, list[str]]) -> str | None:
@@ -350,6 +421,7 @@ def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os
         items.append({"file": str(f), "root": str(groot.root), "mano": os.fspath(mano), "split": split,
                       "object": obj, "label": str(f)})
         first_file.setdefault(obj, f)
+    check_split_coverage(params.splits, {f.name.split("_", 1)[0] for f in files}, "object", log)
     if not items:
         raise InputError(params.splits and "--splits" or groot.grab_dir, None, "no sequence belongs to any split")
 
@@ -719,6 +791,9 @@ def prepare_ho3d(root: str | os.PathLike, mano: str | os.PathLike, models: str |
 
     params = params or PrepareParams(step=1, hands="right")
     check_store_out(out)  # a refused --out fails before any input is read (run_prepare checks again)
+    from hoidata.checks import FPS_MAX, check_number
+
+    fps = check_number(fps, "--fps", lo=0, lo_open=True, hi=FPS_MAX)
     if params.hands != "right":
         raise InputError(root, "--hands", "HO3D has right hands only")
     if "evaluation" in params.splits:
@@ -727,6 +802,7 @@ def prepare_ho3d(root: str | os.PathLike, mano: str | os.PathLike, models: str |
     hroot = find_ho3d_root(root)
     log(f"HO3D root: {hroot}")
     lists = read_frame_list(hroot, "train")
+    check_split_coverage(params.splits, lists, "sequence", log)
     model = load_mano(mano, "right")
     items, excluded = [], []
     for seq in sorted(lists):

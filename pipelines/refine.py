@@ -55,7 +55,9 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
     if st.view_path(view) == "" and not st.has_ground_truth(sg):
         st.require_ground_truth(sg, p, "refine a view of it instead: import a tracker's output with "
                                        f"hoi refine --tracker FILE --split {split} --name NAME")
-    src = st.open_view(sg, view, p)
+    # input reads are checked: a missing or damaged chunk is a one-line error naming it, never NaN
+    src = st.checked(st.open_view(sg, view, p), p)
+    rsg = st.checked(sg, p)
     ckpt = load_checkpoint(checkpoint)
     model = model_from_checkpoint(ckpt, os.fspath(checkpoint)).to(device).eval()
     anchor = (ckpt.get("train_config") or {}).get("anchor", "closest-vertex")
@@ -99,6 +101,12 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
                 "already_complete": True, **{k: made.get(k, 0.0) for k in (
                     "network_s_per_30_frames", "post_opt_s_per_30_frames", "post_opt_iterations_mean")}}
     chunk = st.split_chunk(sg)  # any split: the evaluation split has no hand/verts
+    # every chunk of every input array present (one listing each), before an output is begun or replaced
+    for name in ["hand/verts", feat_name] + [f"hand/params/{k}" for k in ("global_orient", "hand_pose", "transl")
+                                             if post_opt and f"hand/params/{k}" in src]:
+        src[name].verify()
+    for name in ("object/rotation", "object/translation", "frame/object", "frame/is_left", "frame/sequence"):
+        rsg[name].verify()
     if ledger is None:
         # views a killed run left without a ledger are debris: --resume replaces them
         debris = resume and all(not sg[v].attrs.get("complete") for v in outputs if v in sg)
@@ -134,9 +142,9 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
             t_fit = it = 0
             sl = slice(int(a), int(a + n))
             verts_in = src["hand/verts"][sl]
-            R = sg["object/rotation"][sl].astype(np.float64)
-            t = sg["object/translation"][sl].astype(np.float64)
-            o = int(sg["frame/object"][int(a)])
+            R = rsg["object/rotation"][sl].astype(np.float64)
+            t = rsg["object/translation"][sl].astype(np.float64)
+            o = int(rsg["frame/object"][int(a)])
             centres = (np.einsum("i,nij->nj", centroids[o], R) + t).astype(np.float32)
             t0 = time.perf_counter()
             coarse = refine_clip(model, verts_in, src[feat_name][sl], centres, window, stride, batch_size, device,
@@ -146,8 +154,8 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
             coarse_w.append({"hand/verts": coarse, "hand/joints": cj.astype(np.float32)})
             coarse_w.flush()
             if post_opt:
-                left = bool(sg["frame/is_left"][int(a)])
-                row = int(sg["frame/sequence"][int(a)])
+                left = bool(rsg["frame/is_left"][int(a)])
+                row = int(rsg["frame/sequence"][int(a)])
                 if has_params:
                     init = {k: src[f"hand/params/{k}"][sl] for k in ("global_orient", "hand_pose", "transl")}
                 else:  # no parameters in the input view: start flat, translated onto the coarse hand
