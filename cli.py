@@ -38,15 +38,89 @@ class HoiGroup(click.Group):
         except Exception as err:  # an internal error: still one line, the traceback on --debug
             if _debug(ctx):
                 raise
+            full = _no_room(err)
+            if full is not None:  # a disk full or a file-size limit: what to do, not an internal error
+                click.echo(_no_room_line(ctx, below, full), err=True)
+                ctx.exit(1)
+            damaged = _codec_failure(err)
+            if damaged is not None:  # a chunk that does not decode, read where no checked read names it
+                click.echo(_codec_line(ctx, below, *damaged), err=True)
+                ctx.exit(1)
             msg = " ".join(str(err).split()) or type(err).__name__
             click.echo(f"internal error: {type(err).__name__}: {msg} (rerun with --debug for the traceback)",
                        err=True)
             ctx.exit(1)
 
-            full = _no_room(err)
-            if full is not None:  # a disk full or a file-size limit: what to do, not an internal error
-                click.echo(_no_room_line(ctx, below, full), err=True)
-                ctx.exit(1)
+
+#: errnos of a write that found no room: a full disk, a file-size limit (``ulimit -f``), a quota
+_NO_ROOM = {errno.ENOSPC: "no space left on the device", errno.EFBIG: "file too large (a file-size limit)",
+            errno.EDQUOT: "disk quota exceeded"}
+
+
+def _no_room(err: BaseException) -> OSError | None:
+    """The ENOSPC / EFBIG / EDQUOT ``OSError`` behind ``err`` (itself, its cause or context),
+    if any: dask's own errors after a failed write (``IOLoop is closed``) must not hide it."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        seen.add(id(err))
+        if isinstance(err, OSError) and err.errno in _NO_ROOM:
+            return err
+        err = err.__cause__ or err.__context__
+    return None
+
+
+def _codec_failure(err: BaseException) -> tuple[str | None, str] | None:
+    """``(array path or None, why)`` when ``err`` was raised while a zarr codec decoded a chunk
+    (blosc's ``error during blosc decompression: -1``, zlib, numcodecs), else None. The array
+    is the zarr ``Array`` whose read it was, found in the traceback."""
+    import types
+
+    frames, tb = [], err.__traceback__
+    while isinstance(tb, types.TracebackType):
+        frames.append(tb.tb_frame)
+        tb = tb.tb_next
+    files = [f.f_code.co_filename.replace("\\", "/") for f in frames]
+    if not any("/zarr/codecs/" in f or "numcodecs" in f for f in files):
+        return None
+    array = None
+    for fr in frames:
+        obj = fr.f_locals.get("self")
+        if type(obj).__module__.startswith("zarr.core.array") and isinstance(getattr(obj, "path", None), str):
+            array = obj.path
+    return array, " ".join(f"{type(err).__name__}: {err}".split())[:200]
+
+
+def _codec_line(ctx: click.Context, args: list[str], array: str | None, why: str) -> str:
+    sub = _sub_context(ctx, args)[1]
+    store = sub.params.get("store") if sub is not None else None
+    where = ": ".join(str(p) for p in (store, array or "an array") if p)
+    return f"error: {where}: a chunk does not decode ({why}): a damaged store, hoi validate lists what is wrong"
+
+
+def _sub_context(ctx: click.Context, args: list[str]):
+    """(command, its parsed context or None) of the command line ``args`` below the root group."""
+    cmd, sub = ctx.command, None
+    try:
+        while isinstance(cmd, click.Group) and args:
+            name, cmd, args = cmd.resolve_command(ctx, args)
+        sub = cmd.make_context(name, list(args), parent=ctx, resilient_parsing=True)
+    except Exception:  # noqa: BLE001 - the caller's line still goes out, without the names
+        pass
+    return cmd, sub
+
+
+def _no_room_line(ctx: click.Context, args: list[str], err: OSError) -> str:
+    """One line for a write that found no room: the file (or the command's output), why, and
+    how to go on (``--resume`` where the command has it)."""
+    cmd, sub = _sub_context(ctx, args)
+    where = err.filename
+    if where is None and sub is not None:
+        where = sub.params.get("out") or sub.params.get("store")
+    resume = cmd is not None and any(p.name == "resume" for p in getattr(cmd, "params", []))
+    how = "rerun with --resume to continue" if resume else "rerun the command"
+    return (f"error: {where or 'output'}: write failed: {_NO_ROOM[err.errno]} ([Errno {err.errno}]); what was "
+            f"written before is kept: free space (or raise the limit) and {how}")
+
 
 def _debug(ctx: click.Context) -> bool:
     root = ctx.find_root()
