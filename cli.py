@@ -164,41 +164,6 @@ class FiniteFloat(click.ParamType):
         return f"FiniteFloat({self.min}, {self.max})"
 
 
-#: errnos of a write that found no room: a full disk, a file-size limit (``ulimit -f``), a quota
-_NO_ROOM = {errno.ENOSPC: "no space left on the device", errno.EFBIG: "file too large (a file-size limit)",
-            errno.EDQUOT: "disk quota exceeded"}
-
-
-def _no_room(err: BaseException) -> OSError | None:
-    """The ENOSPC / EFBIG / EDQUOT ``OSError`` behind ``err`` (itself, its cause or context),
-    if any: dask's own errors after a failed write (``IOLoop is closed``) must not hide it."""
-    seen = set()
-    while err is not None and id(err) not in seen:
-        seen.add(id(err))
-        if isinstance(err, OSError) and err.errno in _NO_ROOM:
-            return err
-        err = err.__cause__ or err.__context__
-    return None
-
-
-def _no_room_line(ctx: click.Context, args: list[str], err: OSError) -> str:
-    """One line for a write that found no room: the file (or the command's output), why, and
-    how to go on (``--resume`` where the command has it)."""
-    cmd, sub = ctx.command, None
-    try:
-        while isinstance(cmd, click.Group) and args:
-            name, cmd, args = cmd.resolve_command(ctx, args)
-        sub = cmd.make_context(name, list(args), parent=ctx, resilient_parsing=True)
-    except Exception:  # noqa: BLE001 - the line still goes out, without the output's name
-        pass
-    where = err.filename
-    if where is None and sub is not None:
-        where = sub.params.get("out") or sub.params.get("store")
-    resume = cmd is not None and any(p.name == "resume" for p in getattr(cmd, "params", []))
-    how = "rerun with --resume to continue" if resume else "rerun the command"
-    return (f"error: {where or 'output'}: write failed: {_NO_ROOM[err.errno]} ([Errno {err.errno}]); what was "
-            f"written before is kept: free space (or raise the limit) and {how}")
-
 
 @click.group(cls=HoiGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="hoi")
