@@ -48,7 +48,9 @@ class _ChunkCache:
             self._data.move_to_end(k)
             return hit
         try:
-            block = arr[c * chunk:(c + 1) * chunk]
+            # size checked against its blosc header first: blosc may decode a chunk cut short into
+            # garbage (or crash) instead of raising (store.CheckedArray)
+            block = st.CheckedArray(arr, missing=False, headers=True)[c * chunk:(c + 1) * chunk]
         except Exception as err:  # a damaged chunk (cut short, corrupt)
             if self.check is not None:
                 self.check(key, c, None, err)
