@@ -55,6 +55,9 @@ __all__ = [
 
 #: Globals a HO3D meta pickle may name: numpy arrays/scalars and builtins, nothing else.
 HO3D_GLOBALS: dict[tuple[str, str], Any] = {**NUMPY_GLOBALS, **BUILTIN_GLOBALS}
+#: The largest meta pickle hoi reads: HO3D's hold a few arrays of at most 778 x 3 values
+#: (tens of kB); 4 MiB leaves 100x headroom and refuses a huge file before it is read.
+MAX_META_BYTES = 4 << 20
 
 SPLITS = ("train", "evaluation")
 HAND_KEYS = ("handPose", "handTrans", "handBeta")
@@ -122,7 +125,7 @@ def read_frame_list(root: str | os.PathLike, split: str = "train") -> dict[str, 
 
 def read_meta(path: str | os.PathLike) -> dict:
     """One meta pickle, through the restricted unpickler; must be a dict with str keys."""
-    meta = load_pickle(path, HO3D_GLOBALS)
+    meta = load_pickle(path, HO3D_GLOBALS, max_bytes=MAX_META_BYTES)
     if not isinstance(meta, dict) or not all(isinstance(k, str) for k in meta):
         raise InputError(path, "pickle", f"not a HO3D meta: it holds a {type(meta).__name__}, not a dict")
     return meta

@@ -52,6 +52,13 @@ def _numpy_scalar(dtype: np.dtype, data: Any = None) -> Any:
 def _numpy_reconstruct(subtype: type, shape: Any, dtype: Any) -> np.ndarray:
     if subtype is not np.ndarray:
         raise pickle.UnpicklingError("only plain numpy.ndarray may be reconstructed")
+    try:  # numpy always writes (0,): the data and the real shape come after, with __setstate__
+        empty = int(np.prod(shape, dtype=np.float64)) <= 1
+    except (TypeError, ValueError):
+        empty = False
+    if not empty:
+        raise pickle.UnpicklingError(f"numpy _reconstruct with shape {str(shape)[:40]} (numpy writes (0,)): "
+                                     "refused before allocating it")
     return np.ndarray.__new__(np.ndarray, shape, dtype)
 
 
@@ -116,16 +123,24 @@ class RestrictedUnpickler(pickle.Unpickler):
 
 
 def load_pickle(path: str | os.PathLike, allowed: Mapping[tuple[str, str], Any],
-                *, return_sha256: bool = False) -> Any:
+                *, return_sha256: bool = False, max_bytes: int | None = None) -> Any:
     """Load ``path`` through :class:`RestrictedUnpickler` (latin-1, as Python 2 files need).
 
-    Returns the object, or ``(object, sha256 hex)`` when ``return_sha256``.
+    Returns the object, or ``(object, sha256 hex)`` when ``return_sha256``. A file larger
+    than ``max_bytes`` (what the format can hold) is refused before it is read.
     Raises :class:`InputError` naming the file for a missing, truncated or refused file.
     """
     path = os.fspath(path)
     try:
         with open(path, "rb") as fh:
-            data = fh.read()
+            if max_bytes is not None:
+                size = os.fstat(fh.fileno()).st_size
+                if size > max_bytes:
+                    raise InputError(path, "pickle", f"{size / 1e6:,.1f} MB: more than this format holds "
+                                                     f"(at most {max_bytes / 1e6:,.1f} MB); refused before reading")
+                data = fh.read(max_bytes + 1)
+            else:
+                data = fh.read()
     except OSError as err:
         raise InputError(path, None, f"cannot read: {err.strerror or err}") from None
     obj = loads_pickle(data, allowed, source=path)
