@@ -165,6 +165,10 @@ def _check_config_fits_weights(ckpt: dict, config: dict, path) -> None:
     weights = ckpt["model"]
     if not isinstance(weights, dict) or not all(isinstance(v, torch.Tensor) for v in weights.values()):
         raise HoiError(f"{path}: field 'model': not a state dict of tensors ({type(weights).__name__})")
+    for key, value in config.items():  # NaN builds a model (scale, radii) that predicts NaN
+        for v in value if isinstance(value, (list, tuple)) else [value]:
+            if isinstance(v, float) and not math.isfinite(v):
+                raise HoiError(f"{path}: field 'model_config': {key} is {value!r}, not a finite number")
     template = ckpt["template"]
     if isinstance(template, torch.Tensor):
         template = template.to("meta")
