@@ -327,6 +327,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, sh
         best = resume_state.get("best_val", math.inf)
         torch.set_rng_state(resume_state["rng_torch"])
         if rank == 0:
+            _truncate_log(out / "log.jsonl", step)  # first: a damaged log is refused before "resuming"
             log(f"resuming {out} at step {step} (epoch {epoch}, batch {batch_in_epoch})")
             _truncate_log(out / "log.jsonl", step)
     net = model
