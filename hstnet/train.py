@@ -329,7 +329,6 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, sh
         if rank == 0:
             _truncate_log(out / "log.jsonl", step)  # first: a damaged log is refused before "resuming"
             log(f"resuming {out} at step {step} (epoch {epoch}, batch {batch_in_epoch})")
-            _truncate_log(out / "log.jsonl", step)
     net = model
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
