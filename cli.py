@@ -23,6 +23,8 @@ class HoiGroup(click.Group):
     """A click group that turns exceptions into one-line errors (unless --debug)."""
 
     def invoke(self, ctx: click.Context):
+        # the command line below this group (click empties it while invoking): what Ctrl-C names
+        below = [*getattr(ctx, "_protected_args", ()), *ctx.args]
         try:
             return super().invoke(ctx)
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
