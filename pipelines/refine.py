@@ -102,11 +102,11 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
                     "network_s_per_30_frames", "post_opt_s_per_30_frames", "post_opt_iterations_mean")}}
     chunk = st.split_chunk(sg)  # any split: the evaluation split has no hand/verts
     # every chunk of every input array present (one listing each), before an output is begun or replaced
-    for name in ["hand/verts", feat_name] + [f"hand/params/{k}" for k in ("global_orient", "hand_pose", "transl")
+    for arr in ["hand/verts", feat_name] + [f"hand/params/{k}" for k in ("global_orient", "hand_pose", "transl")
                                              if post_opt and f"hand/params/{k}" in src]:
-        src[name].verify()
-    for name in ("object/rotation", "object/translation", "frame/object", "frame/is_left", "frame/sequence"):
-        rsg[name].verify()
+        src[arr].verify()
+    for arr in ("object/rotation", "object/translation", "frame/object", "frame/is_left", "frame/sequence"):
+        rsg[arr].verify()
     if ledger is None:
         # views a killed run left without a ledger are debris: --resume replaces them
         debris = resume and all(not sg[v].attrs.get("complete") for v in outputs if v in sg)
