@@ -35,7 +35,9 @@ class HoiGroup(click.Group):
             click.echo(f"error: {err}", err=True)
             ctx.exit(err.exit_code)
         except KeyboardInterrupt:
-            click.echo("interrupted: rerun with --resume to continue", err=True)
+            if _debug(ctx):
+                traceback.print_exc()
+            click.echo(_interrupted(ctx, below), err=True)
             ctx.exit(130)
         except Exception as err:  # an internal error: still one line, the traceback on --debug
             if _debug(ctx):
@@ -129,6 +131,20 @@ def _debug(ctx: click.Context) -> bool:
     return bool((root.obj or {}).get("debug"))
 
 
+def _interrupted(ctx: click.Context, args: list[str]) -> str:
+    """The one line for Ctrl-C (``args``: the command line below the root group): how to finish
+    the run, where the command has --resume."""
+    cmd = ctx.command
+    try:
+        while isinstance(cmd, click.Group) and args:
+            _, cmd, args = cmd.resolve_command(ctx, args)
+    except click.ClickException:
+        cmd = None
+    if cmd is not None and any(p.name == "resume" for p in cmd.params):
+        return "interrupted: rerun with --resume to continue"
+    return "interrupted"
+
+
 class FiniteFloat(click.ParamType):
     """A float option that refuses NaN, infinities and values outside ``[min, max]`` (``min_open``
     / ``max_open``: strict bounds) with click's usage error (exit 2). ``click.FloatRange``
@@ -192,6 +208,9 @@ def cli(ctx: click.Context, debug: bool) -> None:
     """
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug
+    from pipelines.runner import set_debug
+
+    set_debug(debug)  # dask's own logs on stderr only with --debug
 
 
 # --------------------------------------------------------------------------- synth

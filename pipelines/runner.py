@@ -3,7 +3,9 @@
 The pipelines consume results in submission order so that what they write does not
 depend on the number of workers or on which worker finished first. At most
 ``window`` tasks are in flight, which bounds memory to a few tasks' results
-whatever the dataset size. A task that dies with its worker is retried by dask.
+whatever the dataset size. A task that dies with its worker is retried by dask; an
+exception a task raises is not (a bad input fails the same way every time), and dask's own
+logging stays off stderr unless ``hoi --debug``.
 """
 
 from __future__ import annotations
@@ -11,8 +13,14 @@ from __future__ import annotations
 import ctypes
 import functools
 import logging
+import multiprocessing
 import os
+import pickle
+import signal
+import traceback
+import warnings
 from contextlib import contextmanager
+from multiprocessing import resource_tracker
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
 
@@ -45,43 +53,330 @@ def keep_large_allocations() -> bool:
         return False
 
 
+#: Set by the CLI from ``hoi --debug``: dask's and the workers' own logs are shown instead of
+#: silenced. A module setting rather than a parameter of every pipeline (read when a client starts).
+DEBUG = False
+
+#: Loggers that print on stderr while a cluster runs (connection chatter, worker restarts,
+#: "Task was destroyed" at shutdown); silenced unless DEBUG.
+_NOISY_LOGGERS = ("distributed", "tornado", "asyncio")
+
+
+def set_debug(flag: bool) -> None:
+    """``hoi --debug``: show dask's logs and warnings (a deterministic task error is still not retried)."""
+    global DEBUG
+    DEBUG = bool(flag)
+
+
+@contextmanager
+def _quiet() -> Iterator[None]:
+    """Silence dask's loggers and warnings in this process for the duration (unless DEBUG)."""
+    if DEBUG:
+        yield
+        return
+    saved = {name: logging.getLogger(name).level for name in _NOISY_LOGGERS}
+    for name in _NOISY_LOGGERS:
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", module=r"(distributed|tornado)(\.|$)")
+            yield
+    except BaseException:
+        # after an error or a Ctrl-C the cluster's threads may still log while they wind
+        # down (after the one-line error): dask stays quiet in this process
+        warnings.filterwarnings("ignore", module=r"(distributed|tornado)(\.|$)")
+        raise
+    for name, level in saved.items():
+        logging.getLogger(name).setLevel(level)
+
+
+class _CtrlC:
+    """Ctrl-C while a cluster runs: one KeyboardInterrupt, in the main thread, at once.
+
+    Python runs its SIGINT handler in the main thread, when that thread next runs Python
+    code; the kernel may hand the signal to any thread of the process, and then a main
+    thread blocked in one of distributed's waits (10 s each) sleeps on. A raise inside a
+    garbage-collector callback or a ``__del__`` is printed ("Exception ignored") and lost.
+    So, while installed: the signal also wakes a small thread (through
+    :func:`signal.set_wakeup_fd`) that re-sends it to the main thread; the handler raises
+    once (a second Ctrl-C during the seconds of cleanup is ignored); and :meth:`check`,
+    called between tasks and when the cluster closes, raises it if it got lost. Installed
+    only in the main thread, over Python's default handler and an unused wakeup fd.
+    """
+
+    def __init__(self) -> None:
+        self.raised = self.delivered = False
+        self._installed = False
+
+    def install(self) -> "_CtrlC":
+        import threading
+
+        if threading.current_thread() is not threading.main_thread() or \
+                signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+            return self
+        r, w = os.pipe()
+        os.set_blocking(w, False)
+        try:
+            old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        except (ValueError, OSError):
+            os.close(r), os.close(w)
+            return self
+        if old_fd != -1:  # someone else's (an asyncio loop in this thread): leave it alone
+            signal.set_wakeup_fd(old_fd)
+            os.close(r), os.close(w)
+            return self
+        self._r, self._w, self._main = r, w, threading.main_thread().ident
+        self._prev = signal.signal(signal.SIGINT, self._handler)
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            self._thread = threading.Thread(target=self._forward, name="hoi-ctrl-c", daemon=True)
+            self._thread.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+        self._installed = True
+        return self
+
+    def _handler(self, signum, frame):
+        if self.raised:
+            return
+        self.raised = True
+        raise KeyboardInterrupt
+
+    def _forward(self) -> None:
+        while True:
+            try:
+                data = os.read(self._r, 64)
+            except OSError:
+                return
+            if not data:
+                return
+            if signal.SIGINT in data and not self.raised:
+                try:
+                    signal.pthread_kill(self._main, signal.SIGINT)
+                except (OSError, ProcessLookupError):
+                    return
+
+    def check(self) -> None:
+        """Raise the Ctrl-C that was handled but never reached the caller (swallowed)."""
+        if self.raised and not self.delivered:
+            self.delivered = True
+            raise KeyboardInterrupt
+
+    def uninstall(self, exc: BaseException | None = None) -> None:
+        if isinstance(exc, KeyboardInterrupt):
+            self.delivered = True
+        if not self._installed:
+            return
+        self._installed = False
+        signal.signal(signal.SIGINT, self._prev)
+        signal.set_wakeup_fd(-1)
+        os.close(self._w)  # the forwarding thread reads EOF and ends
+        self._thread.join(timeout=1)
+        os.close(self._r)
+
+
+#: The Ctrl-C guard of the cluster now running in this process (None when none runs).
+_ctrl_c: _CtrlC | None = None
+
+
+@contextmanager
+def _guard_ctrl_c() -> Iterator[_CtrlC]:
+    global _ctrl_c
+    guard = _CtrlC().install()
+    _ctrl_c = guard
+    try:
+        yield guard
+    except BaseException as exc:
+        guard.uninstall(exc)
+        raise
+    finally:
+        _ctrl_c = None
+    guard.uninstall()
+    guard.check()
+
+
+def _local_cluster(n: int) -> Any:
+    """A LocalCluster of ``n`` single-threaded worker processes whose SIGINT is blocked.
+
+    Ctrl-C in a terminal signals the whole process group: workers that took it would each
+    print a KeyboardInterrupt traceback. The cluster's event-loop thread is started with
+    SIGINT blocked (a thread inherits its creator's signal mask), so every worker process
+    it spawns, first ones and restarts after a worker death alike, inherits the blocked
+    mask across fork and exec and never sees the signal; this process gets it, closes the
+    cluster and says how to resume. Only the scheduler starts while this thread blocks
+    SIGINT (a fraction of a second); the workers are added after, so a Ctrl-C while they
+    start is acted on at once.
+
+    Everything listens on 127.0.0.1 only, on ports the system picks: no dashboard (it
+    needs bokeh; the scheduler's plain HTTP routes would otherwise take :8787, with a
+    UserWarning when that is in use).
+    """
+    from distributed import LocalCluster
+    from distributed.worker_memory import parse_memory_limit
+
+    quiet = logging.CRITICAL + 1
+    # multiprocessing's resource tracker, started by the first worker spawn, unblocks SIGINT
+    # in the thread that starts it (it blocks, spawns, then unblocks rather than restoring):
+    # start it here, outside the window. It prints "leaked semaphore objects" warnings on our
+    # stderr when this process ends without closing the cluster (a Ctrl-C during its start);
+    # it removes them all the same, so those stay quiet unless DEBUG.
+    saved = os.environ.get("PYTHONWARNINGS")
+    if not DEBUG:
+        os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [saved, "ignore:resource_tracker:UserWarning"]))
+    try:
+        resource_tracker.ensure_running()
+    finally:
+        if saved is None:
+            os.environ.pop("PYTHONWARNINGS", None)
+        else:
+            os.environ["PYTHONWARNINGS"] = saved
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        cluster = LocalCluster(n_workers=0, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, worker_dashboard_address=None,
+                               scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+                               memory_limit=parse_memory_limit("auto", 1, n, logger=logging.getLogger(__name__)),
+                               silence_logs=logging.WARNING if DEBUG else quiet)
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+        raise
+    try:
+        # the scheduler (in this process) hooks a logging callback into the garbage collector:
+        # a Ctrl-C landing in it is printed and lost (and its log lines are silenced anyway)
+        from distributed.gc import disable_gc_diagnosis
+
+        disable_gc_diagnosis(force=True)
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)  # a Ctrl-C pressed meanwhile is raised here
+        cluster.scale(n)
+    except BaseException:
+        _close(cluster, kill=True)
+        raise
+    return cluster
+
+
+def _kill_workers(cluster: Any) -> None:
+    """SIGKILL the worker processes of a LocalCluster (their nannies told not to restart them).
+
+    After an error or a Ctrl-C nothing a worker holds is needed (this process writes the
+    store), and a worker busy in a task would not stop for seconds; a worker process that
+    was still starting when this process exits prints a traceback of its own."""
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        try:
+            nanny.close_gracefully(reason="hoi: interrupted or failed")
+        except Exception:
+            pass
+    for proc in multiprocessing.active_children():
+        if proc.name == "Dask Worker process (from Nanny)":
+            try:
+                proc.kill()
+            except Exception:
+                pass
+
+
+def _close(*parts: Any, kill: bool = False) -> None:
+    """Close clients and clusters, in order; ``kill``: after an exception, SIGKILL the local
+    workers first (:func:`_kill_workers`). After a Ctrl-C during a client's or cluster's start,
+    distributed's close can fail on a future the interruption cancelled; the processes are gone
+    by then, so that is not worth a second error."""
+    for part in parts:
+        if part is None:
+            continue
+        try:
+            if kill and hasattr(part, "scale"):
+                _kill_workers(part)
+            part.close()
+        except Exception:
+            if DEBUG:
+                traceback.print_exc()
+
+
 @contextmanager
 def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     """A distributed Client: on ``scheduler`` when given, else a LocalCluster of ``workers``
-    single-threaded processes (no dashboard: it needs bokeh). Yields None for ``workers == 0``
-    (run in this process, no dask)."""
+    single-threaded processes (see :func:`_local_cluster`). Yields None for ``workers == 0``
+    (run in this process, no dask). dask's own logs and warnings stay off stderr unless
+    :data:`DEBUG`."""
     if scheduler:
         from distributed import Client
 
-        client = Client(scheduler, timeout="30s")
-        try:
-            yield client
-        finally:
-            client.close()
+        with _quiet(), _guard_ctrl_c():
+            client = Client(scheduler, timeout="30s")
+            try:
+                yield client
+            finally:
+                _close(client)
         return
     if workers == 0:
         yield None
         return
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     n = default_workers() if workers is None else int(workers)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
-    client = Client(cluster)
+    with _quiet(), _guard_ctrl_c():
+        cluster = _local_cluster(n)
+        client = None
+        try:
+            client = Client(cluster)
+            client.wait_for_workers(n, timeout=300)
+            yield client
+        except BaseException:
+            _close(client, cluster, kill=True)
+            raise
+        _close(client, cluster)
+
+
+class _Failed:
+    """An exception a task raised, returned as its value.
+
+    A task that raises is logged by the worker ("Compute Failed" with the traceback, on
+    the terminal of every worker) and rerun if it has retries; a bad input fails the same
+    way every time. Returned as a value, the exception reaches the client once, quietly,
+    and is raised there; the worker's traceback travels with it (a note, shown by --debug).
+    A worker that dies mid-task is still rescheduled by dask
+    (``distributed.scheduler.allowed-failures``).
+    """
+
+    __slots__ = ("exc", "trace")
+
+    def __init__(self, exc: BaseException, trace: str):
+        self.exc, self.trace = exc, trace
+
+
+def _portable(exc: BaseException) -> BaseException:
+    """``exc`` if it pickles, else a RuntimeError with its type and message (same one line)."""
     try:
-        yield client
-    finally:
-        client.close()
-        cluster.close()
+        pickle.dumps(exc)
+        return exc
+    except Exception:
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
+
+
+def _call(fn: Callable[[Any], Any], item: Any) -> Any:
+    """Run one task on a worker; an exception comes back as a :class:`_Failed` value."""
+    try:
+        return fn(item)
+    except Exception as exc:
+        return _Failed(_portable(exc), "".join(traceback.format_exception(exc)))
+
+
+def _unwrap(result: Any) -> Any:
+    if isinstance(result, _Failed):
+        exc = result.exc
+        if exc.__traceback__ is None:  # distributed pickles tracebacks where it can (tblib)
+            exc.add_note(f"raised on a dask worker:\n{result.trace.rstrip()}")
+        raise exc
+    return result
 
 
 def run_in_order(client: Any, fn: Callable[..., Any], items: Sequence[Any], *,
-                 window: int | None = None, key_prefix: str = "hoi", retries: int = 2,
+                 window: int | None = None, key_prefix: str = "hoi",
                  on_error: Callable[[int, BaseException], bool] | None = None) -> Iterable[tuple[int, Any]]:
     """Yield ``(i, fn(items[i]))`` in order, computing on ``client`` (or here when None).
 
     ``on_error(i, exc)`` may return True to skip item i (then ``(i, exc)`` is yielded);
-    otherwise the exception propagates.
+    otherwise the exception propagates. On dask, an exception ``fn`` raises is neither
+    logged by the worker nor retried (see :class:`_Failed`); a task whose worker died
+    is rerun by the scheduler.
     """
     if client is None:
         for i, item in enumerate(items):
@@ -100,12 +395,13 @@ def run_in_order(client: Any, fn: Callable[..., Any], items: Sequence[Any], *,
     try:
         for i in range(len(items)):
             while nxt < len(items) and nxt < i + window:
-                futures[nxt] = client.submit(fn, items[nxt], key=f"{key_prefix}-{nxt}", pure=False,
-                                             retries=retries)
+                futures[nxt] = client.submit(_call, fn, items[nxt], key=f"{key_prefix}-{nxt}", pure=False)
                 nxt += 1
             fut = futures.pop(i)
             try:
-                result = fut.result()
+                if _ctrl_c is not None:
+                    _ctrl_c.check()
+                result = _unwrap(fut.result())
             except Exception as exc:
                 if on_error and on_error(i, exc):
                     yield i, exc
