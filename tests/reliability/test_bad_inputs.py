@@ -10,6 +10,7 @@ be skipped, and listed with its message, under ``--skip-bad``.
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -17,7 +18,7 @@ import pytest
 from click.testing import CliRunner
 
 from cli import cli
-from relharness import RECORD, hash_tree
+from relharness import RECORD, error_lines, hash_tree, record_guard
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
 import make_bad_corpus as corpus_mod  # noqa: E402
@@ -76,3 +77,60 @@ def test_bad_input_is_refused(corpus, case):
         skipped = "skipped, listed in hoi.skipped"
     RECORD["cases"][case.id] = {"group": case.group, "what": case.what, "command": f"hoi {case.command}",
                                 "message": _normalise(line, d), "skip_bad": skipped}
+
+
+# --------------------------------------------------------------------------- the default --workers
+
+#: Cases run once more under the default --workers (a local dask cluster), one per kind of
+#: failure: an unreadable archive, a shape, a path escaping the root, a zip bomb, a hostile
+#: pickle and a non-mesh in GRAB, a NaN and a hostile pickle in HO3D, a damaged store for
+#: perturb. A cluster costs ~4-5 s per command on 2 cores (worker start and imports), so all
+#: 51 cases with --workers would add ~4 min; HOI_BAD_ALL_WORKERS=1 runs them all.
+DASK_CASE_IDS = ("grab-truncated", "grab-shape-pose", "grab-vtemp-escape", "grab-zip-bomb", "grab-hostile-member",
+                 "grab-object-mesh-not-a-mesh", "ho3d-handpose-nan", "ho3d-foreign-class",
+                 "store-missing-array-perturb")
+DASK_CASES = [c for c in CASES if "--workers" in c.args
+              and (os.environ.get("HOI_BAD_ALL_WORKERS") == "1" or c.id in DASK_CASE_IDS)]
+#: ... of which this one also goes through --skip-bad on the cluster (the skip path of run_in_order)
+DASK_SKIP_ID = "grab-hostile-member"
+
+
+def _default_workers(argv: list[str], out: Path) -> list[str]:
+    """``argv`` without ``--workers 0`` and with ``--out`` moved to ``out`` (the case's own
+    out.zarr may hold the --workers 0 run's incomplete store)."""
+    i = argv.index("--workers")
+    argv = argv[:i] + argv[i + 2:]
+    if "--out" in argv:
+        argv[argv.index("--out") + 1] = str(out)
+    return argv
+
+
+@pytest.mark.parametrize("case", DASK_CASES, ids=[c.id for c in DASK_CASES])
+def test_bad_input_is_refused_with_default_workers(corpus, case, fork, tmp_path):
+    """The same case under the default --workers, in a real process (the workers' stderr is
+    its stderr): the same single line as with --workers 0, no dask log, no traceback."""
+    d = corpus / case.id
+    before = {k: v for k, v in hash_tree(d).items() if not k.startswith(("out.zarr", "run/"))}
+    ref = CliRunner().invoke(cli, _default_workers(case.argv(d), tmp_path / "ref.zarr") + ["--workers", "0"])
+    want = [ln for ln in ref.stderr.splitlines() if ln.strip()]
+    assert len(want) == 1 and want[0].startswith("error: "), ref.output
+    run = fork.run(_default_workers(case.argv(d), tmp_path / "out.zarr"))
+    assert run.rc not in (0, None), f"{case.id}: accepted\n{run.stderr[-3000:]}"
+    assert "Traceback" not in run.stderr, run.stderr[-3000:]
+    lines = [ln for ln in run.stderr.splitlines() if ln.strip()]
+    assert lines == want, f"{case.id}: with the default workers, stderr is not the one line {want}:\n{run.stderr[-3000:]}"
+    after = {k: v for k, v in hash_tree(d).items() if not k.startswith(("out.zarr", "run/"))}
+    assert after == before, f"{case.id}: files changed: {[k for k in before if after.get(k) != before[k]][:5]}"
+    assert not (d / "PWNED").exists(), f"{case.id}: code from the file ran"
+    if case.id == DASK_SKIP_ID:
+        out = tmp_path / "skip.zarr"
+        r = fork.run(_default_workers(case.argv(d), out) + ["--skip-bad"])
+        assert r.rc == 0 and error_lines(r.stderr) == [], f"{case.id}: --skip-bad on the cluster\n{r.stderr[-3000:]}"
+        info = json.loads(CliRunner().invoke(cli, ["inspect", str(out), "--json"]).stdout)
+        assert want[0][len("error: "):] in [s["error"] for s in info["skipped"]], info["skipped"]
+        assert not (d / "PWNED").exists()
+    if case.id in DASK_CASE_IDS:
+        record_guard(f"dask-{case.id}", group="dask", what=f"{case.what}, default --workers",
+                     command=f"hoi {case.command} (default --workers)", message=_normalise(lines[0], d),
+                     kept="the input files (hashes); the same one line as --workers 0, no worker log"
+                          + ("; --skip-bad on the cluster skips and lists it" if case.id == DASK_SKIP_ID else ""))
