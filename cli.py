@@ -27,6 +27,13 @@ class HoiGroup(click.Group):
         below = [*getattr(ctx, "_protected_args", ()), *ctx.args]
         try:
             return super().invoke(ctx)
+        except click.UsageError as err:  # a bad option or argument: one line too (click's usage block on --debug)
+            if _debug(ctx):
+                raise
+            where = err.ctx.command_path if err.ctx is not None else ctx.command_path
+            msg = " ".join(err.format_message().split())
+            click.echo(f"error: {where}: {msg} (see '{where} --help')", err=True)
+            ctx.exit(err.exit_code)
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
             raise
         except HoiError as err:

@@ -39,15 +39,13 @@ def _guard(case: str, what: str, command: str, message: str, kept: str) -> None:
     record_guard(case, group="limits and messages", what=what, command=command, message=message, kept=kept)
 
 
-def _one_line(stderr: str, *names: str, last_only: bool = False) -> str:
-    """The ``error:`` line of a refused command, checked to name each of ``names``. ``last_only``
-    (a local dask cluster): the error must be the last line; dask may log before it."""
+def _one_line(stderr: str, *names: str) -> str:
+    """The ``error:`` line of a refused command (on a dask cluster too: nothing else on stderr),
+    checked to name each of ``names``."""
     assert "Traceback" not in stderr, stderr
     lines = error_lines(stderr)
-    assert lines, "nothing on stderr"
-    if not last_only:
-        assert len(lines) == 1, f"expected one stderr line, got:\n{stderr}"
-    line = lines[-1]
+    assert len(lines) == 1, f"expected one stderr line, got:\n{stderr}"
+    line = lines[0]
     assert line.startswith("error: "), line
     for n in names:
         assert n in line, f"{n!r} not named in: {line}"
@@ -168,7 +166,7 @@ def test_zip_bomb_default_workers(fork, tiny_root, tmp_path):
     argv = ["prepare", "grab", root, "--mano", root / "mano", "--out", tmp_path / "o.zarr"] + PREP
     run = fork.run(argv)
     assert run.rc not in (0, None), run.stdout
-    line = _one_line(run.stderr, f"{root / FIRST}: contact: the zip member declares", last_only=True)
+    line = _one_line(run.stderr, f"{root / FIRST}: contact: the zip member declares")
     ok = fork.ok(argv + ["--skip-bad", "--overwrite"])
     assert f"skipped: {root / FIRST}" in ok.stdout, ok.stdout
     assert hash_tree(root) == before
@@ -221,7 +219,7 @@ def test_object_mesh_zero_area_default_workers(fork, tiny_root, tmp_path):
     before = hash_tree(root)
     run = fork.run(["prepare", "grab", root, "--mano", root / "mano", "--out", tmp_path / "o.zarr"] + PREP)
     assert run.rc not in (0, None), run.stdout
-    line = _one_line(run.stderr, f"{root / MESH}: object mesh: zero surface area", last_only=True)
+    line = _one_line(run.stderr, f"{root / MESH}: object mesh: zero surface area")
     assert hash_tree(root) == before
     _guard("grab-mesh-zero-area", "contact mesh whose triangles all have zero area", "hoi prepare grab ROOT ...",
            line.replace(str(tmp_path), "<tmp>"), "inputs' sha256")
@@ -258,8 +256,7 @@ def test_file_too_large_then_resume(fork, tiny_root, tmp_path):
     p = subprocess.run([sys.executable, "-m", "cli"] + argv, capture_output=True, text=True, env=env, cwd=str(ROOT),
                        preexec_fn=_limit_fsize(100 * 1024), timeout=300)
     assert p.returncode == 1, (p.returncode, p.stderr[-3000:])
-    line = _one_line(p.stderr, f"error: {out}: write failed: file too large", "rerun with --resume to continue",
-                     last_only=True)
+    line = _one_line(p.stderr, f"error: {out}: write failed: file too large", "rerun with --resume to continue")
     assert "IOLoop" not in p.stderr and "internal error" not in p.stderr, p.stderr
     fork.ok(argv + ["--resume", "--workers", "0"])
     ref = tmp_path / "ref.zarr"

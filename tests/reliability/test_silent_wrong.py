@@ -37,17 +37,15 @@ def _guard(case: str, what: str, command: str, message: str, kept: str) -> None:
 
 
 def _refused(r, *, code=None) -> str:
-    """The one error line of a refused command (stderr's last line; nothing but it, or dask's
-    log lines before it, which the runner helper silences), checked for the invariants."""
+    """The one error line of a refused command (nothing else on stderr, on a dask cluster too),
+    checked for the invariants."""
     assert r.exit_code not in (0, None), f"accepted:\n{r.output}"
     if code is not None:
         assert r.exit_code == code, r.output
     assert "Traceback" not in r.output, r.output
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert lines, r.output
-    assert sum(ln.startswith(("error: ", "Error: ", "internal error")) for ln in lines) == 1, r.stderr
-    assert not any(ln.startswith("internal error") for ln in lines), r.stderr
-    return lines[-1]
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+    return lines[0]
 
 
 def _chunk_files(store: Path, array: str) -> list[Path]:
@@ -227,7 +225,7 @@ def test_non_finite_or_out_of_range_option(tmp_path, case, argv, option, value):
     args = [a.replace("{r}", str(r_dir)).replace("{o}", str(o)) for a in argv] + [option, value]
     before = hash_tree(tmp_path)
     line = _refused(CliRunner().invoke(cli, args), code=2)
-    assert line.startswith(f"Error: Invalid value for '{option}': "), line
+    assert f": Invalid value for '{option}': " in line, line
     assert hash_tree(tmp_path) == before and not o.exists()
     _guard(f"option-{case}", f"{option} {value}", f"hoi {' '.join(argv[:2]) if argv[0] == 'prepare' else argv[0]} "
            f"{option} {value}", line, "nothing written")
