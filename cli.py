@@ -190,7 +190,7 @@ class FiniteFloat(click.ParamType):
 
 
 
-@click.group(cls=HoiGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(name="hoi", cls=HoiGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="hoi")
 @click.option("--debug", is_flag=True, help="Show full tracebacks instead of one-line errors.")
 @click.pass_context

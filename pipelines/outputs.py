@@ -1,5 +1,5 @@
 """What a command may replace: only what it can prove is its own output, and only with
-``--overwrite`` (issue #14, "never lose a user's data").
+``--overwrite``: a command never loses a user's data.
 
 Every command that creates a path the user names checks it here before it writes:
 

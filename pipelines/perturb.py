@@ -121,11 +121,13 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
             raise StoreError(f"{p}: view {view!r} is complete but was made with other options ({made}); "
                              "use the same options or --overwrite")
         remove_ledger(p, ledger_name)  # temp files of a killed ledger write, if any
+        remove_partial_writes(p)
         log(f"{p}: view {view!r} already complete; nothing to do")
         return {"store": p, "view": view, "splits": {s: int(group[s]["hand/verts"].shape[0]) for s in splits},
                 "sigmas": asdict(sigmas), "seed": seed, "frames_written": 0}
-    if resume and ledger is not None:
-        remove_partial_writes(p)  # temp files of the writes the killed run did not finish
+    # temp files of writes a killed run did not finish (its views' chunks, or the groups'
+    # metadata while it created or consolidated them), whichever path this run takes
+    remove_partial_writes(p)
     if ledger is None or not resume:
         ledger = {"params": params, "done": {s: [] for s in splits}}
         for s in splits:

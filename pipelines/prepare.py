@@ -489,8 +489,8 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
         if attrs.get("complete") and resume:
             if ledger is not None:  # killed after the last array, before its metadata and ledger were done
                 st.consolidate(out)
-                remove_partial_writes(out)
-            remove_ledger(out)  # and the temp files of its killed writes, if any
+            remove_partial_writes(out)  # killed while writing metadata: zarr's temp files
+            remove_ledger(out)  # and the temp files of its killed ledger writes, if any
             log(f"{out}: already complete; nothing to do")
             return {"store": out, "already_complete": True}
         if not resume:

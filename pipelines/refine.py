@@ -97,6 +97,7 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
             raise StoreError(f"{p}: view {out_name!r} is complete but was made from another checkpoint or view; "
                              "use --overwrite to replace it")
         remove_ledger(p, ledger_name)  # temp files of a killed ledger write, if any
+        remove_partial_writes(p)  # and of zarr writes (e.g. killed while consolidating)
         return {"store": p, "view": out_name, "coarse_view": coarse_name, "frames": int(cl.sum()),
                 "already_complete": True, **{k: made.get(k, 0.0) for k in (
                     "network_s_per_30_frames", "post_opt_s_per_30_frames", "post_opt_iterations_mean")}}
@@ -107,6 +108,9 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
         src[arr].verify()
     for arr in ("object/rotation", "object/translation", "frame/object", "frame/is_left", "frame/sequence"):
         rsg[arr].verify()
+    # temp files of writes a killed run did not finish (chunks, or the groups' metadata while
+    # it created its views or consolidated), whichever path this run takes
+    remove_partial_writes(p)
     if ledger is None:
         # views a killed run left without a ledger are debris: --resume replaces them
         debris = resume and all(not sg[v].attrs.get("complete") for v in outputs if v in sg)
@@ -116,7 +120,6 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
         first = 0
     else:
         # trust only whole chunks on disk: redo from the first clip not wholly below every view's flushed
-        remove_partial_writes(p)
         safe = min(ledger["flushed"].values())
         first = next((j for j in range(ledger["clips_done"]) if cs[j] + cl[j] > safe), ledger["clips_done"])
         ledger["clips"] = ledger["clips"][:first]

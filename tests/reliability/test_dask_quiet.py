@@ -1,4 +1,4 @@
-"""dask stays off stderr (#14): with the default ``--workers`` (a local cluster) or ``--scheduler``,
+"""dask stays off stderr: with the default ``--workers`` (a local cluster) or ``--scheduler``,
 a bad input prints the one ``error:`` line and nothing else, and its task runs once (dask would
 log "Compute Failed" from every worker and retry it); Ctrl-C on the whole process group prints
 one line, exits 130, leaves the store incomplete and ``--resume`` finishes it; the cluster

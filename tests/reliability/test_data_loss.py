@@ -1,4 +1,4 @@
-"""Issue #14, "never lose a user's data": a command replaces only what it can prove is its own
+"""Never lose a user's data: a command replaces only what it can prove is its own
 output (a hoi store, a hoi run, a render of its format), and only with ``--overwrite``.
 
 Every refused case must exit non-zero with exactly one stderr line, ``error: ...``, naming the

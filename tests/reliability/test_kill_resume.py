@@ -43,6 +43,8 @@ def _assert_same_store(got: Path, want: Path) -> None:
     assert not bad, f"{got}: {len(bad)} files differ from the uninterrupted run, e.g. {bad[:6]}"
     assert leftovers(got) == [], f"{got}: temp files of interrupted writes left behind: {leftovers(got)[:5]}"
     assert _ledgers(got) == [], f"{got}: ledger left after completion: {_ledgers(got)}"
+    beside = sorted(p.name for p in got.parent.glob(got.name + ".*"))  # replacement debris, temp files
+    assert beside == [], f"{got}: left beside the store after completion: {beside}"
 
 
 def _hoi_state(path: Path):
@@ -209,6 +211,12 @@ def test_train_survives_kills(fork, ref_train, tmp_path):
 _TORN = '{"params_hash": "torn'  # what a ledger write cut short leaves
 
 
+def _plant_partials(store: Path, *groups: str) -> None:
+    """zarr's temp files (``zarr.<32 hex>.partial``) as a kill while writing group metadata leaves them."""
+    for i, g in enumerate(("",) + groups):
+        (store / g / f"zarr.{i:032x}.partial").write_text('{"zarr_format": 3, "node_')
+
+
 def _siblings(path: Path) -> list[str]:
     """What lies beside a store and belongs to it (ledgers, their temp files, replacement debris)."""
     return sorted(p.name for p in path.parent.glob(path.name + ".*"))
@@ -220,6 +228,7 @@ def test_prepare_leaves_no_temp_files_of_a_killed_run(fork, ref_grab, tmp_path, 
     out = tmp_path / "k.zarr"
     shutil.copytree(ref.store, out)
     (tmp_path / "k.zarr.hoi-ledger.json.tmp-999999").write_text(_TORN)
+    _plant_partials(out, "test")
     fork.ok(ref.prep_grab + ["--out", out, how])
     assert _siblings(out) == [], f"left beside the store: {_siblings(out)}"
     _assert_same_store(out, ref.store)
@@ -231,6 +240,7 @@ def test_perturb_leaves_no_temp_files_of_a_killed_run(fork, ref_perturb, tmp_pat
     out = tmp_path / "p.zarr"
     shutil.copytree(ref.pstore, out)
     (tmp_path / "p.zarr.hoi-ledger-perturbed-balanced.json.tmp-999999").write_text(_TORN)
+    _plant_partials(out, "test", "test/perturbed")
     fork.ok(["perturb", out] + ref.perturb[2:] + [how])
     assert _siblings(out) == [], f"left beside the store: {_siblings(out)}"
     _assert_same_store(out, ref.pstore)
@@ -242,6 +252,7 @@ def test_refine_leaves_no_temp_files_of_a_killed_run(fork, ref_refine, tmp_path,
     out = tmp_path / "r.zarr"
     shutil.copytree(ref.rstore, out)
     (tmp_path / "r.zarr.hoi-ledger-refine-test-k.json.tmp-999999").write_text(_TORN)
+    _plant_partials(out, "test", "test/predictions")
     fork.ok(["refine", out] + ref.refine[2:] + [how])
     assert _siblings(out) == [], f"left beside the store: {_siblings(out)}"
     _assert_same_store(out, ref.rstore)

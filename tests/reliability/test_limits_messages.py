@@ -1,4 +1,4 @@
-"""Issue #14, section "resource exhaustion and unclear errors": inputs that asked for more memory
+"""Resource limits and unclear errors: inputs that asked for more memory
 than a GRAB file or a checkpoint can hold, and errors that named no file, field or array.
 
 Every case exits non-zero with one ``error: ...`` line naming the file (or option) and the field

@@ -1,4 +1,4 @@
-"""Inputs that used to give exit 0 and wrong results (issue #14, "silent wrong results").
+"""Inputs that used to give exit 0 and wrong results.
 
 * an input view with a chunk deleted (zarr reads it as NaN) or cut short: ``hoi baseline``,
   ``hoi refine`` and ``hoi eval`` refuse with one line naming the array, the chunk and its
