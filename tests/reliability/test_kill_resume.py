@@ -222,40 +222,29 @@ def _siblings(path: Path) -> list[str]:
     return sorted(p.name for p in path.parent.glob(path.name + ".*"))
 
 
-@pytest.mark.parametrize("how", ["--resume", "--overwrite"])
-def test_prepare_leaves_no_temp_files_of_a_killed_run(fork, ref_grab, tmp_path, how):
-    ref = ref_grab
-    out = tmp_path / "k.zarr"
-    shutil.copytree(ref.store, out)
-    (tmp_path / "k.zarr.hoi-ledger.json.tmp-999999").write_text(_TORN)
-    _plant_partials(out, "test")
-    fork.ok(ref.prep_grab + ["--out", out, how])
-    assert _siblings(out) == [], f"left beside the store: {_siblings(out)}"
-    _assert_same_store(out, ref.store)
+#: command -> (its reference fixture, the store it finished, its argv for a store OUT,
+#: its ledger's name, the groups whose metadata it writes)
+_WRITERS = {
+    "prepare grab": ("ref_grab", "store", lambda r, out: r.prep_grab + ["--out", out], "hoi-ledger.json", ("test",)),
+    "perturb": ("ref_perturb", "pstore", lambda r, out: ["perturb", out] + r.perturb[2:],
+                "hoi-ledger-perturbed-balanced.json", ("test", "test/perturbed")),
+    "refine": ("ref_refine", "rstore", lambda r, out: ["refine", out] + r.refine[2:],
+               "hoi-ledger-refine-test-k.json", ("test", "test/predictions")),
+}
 
 
 @pytest.mark.parametrize("how", ["--resume", "--overwrite"])
-def test_perturb_leaves_no_temp_files_of_a_killed_run(fork, ref_perturb, tmp_path, how):
-    ref = ref_perturb
-    out = tmp_path / "p.zarr"
-    shutil.copytree(ref.pstore, out)
-    (tmp_path / "p.zarr.hoi-ledger-perturbed-balanced.json.tmp-999999").write_text(_TORN)
-    _plant_partials(out, "test", "test/perturbed")
-    fork.ok(["perturb", out] + ref.perturb[2:] + [how])
+@pytest.mark.parametrize("command", list(_WRITERS))
+def test_no_temp_files_of_a_killed_run_are_left(request, fork, tmp_path, command, how):
+    fixture, finished, argv, ledger, groups = _WRITERS[command]
+    ref = request.getfixturevalue(fixture)
+    out = tmp_path / "s.zarr"
+    shutil.copytree(getattr(ref, finished), out)
+    (tmp_path / f"s.zarr.{ledger}.tmp-999999").write_text(_TORN)
+    _plant_partials(out, *groups)
+    fork.ok(argv(ref, out) + [how])
     assert _siblings(out) == [], f"left beside the store: {_siblings(out)}"
-    _assert_same_store(out, ref.pstore)
-
-
-@pytest.mark.parametrize("how", ["--resume", "--overwrite"])
-def test_refine_leaves_no_temp_files_of_a_killed_run(fork, ref_refine, tmp_path, how):
-    ref = ref_refine
-    out = tmp_path / "r.zarr"
-    shutil.copytree(ref.rstore, out)
-    (tmp_path / "r.zarr.hoi-ledger-refine-test-k.json.tmp-999999").write_text(_TORN)
-    _plant_partials(out, "test", "test/predictions")
-    fork.ok(["refine", out] + ref.refine[2:] + [how])
-    assert _siblings(out) == [], f"left beside the store: {_siblings(out)}"
-    _assert_same_store(out, ref.rstore)
+    _assert_same_store(out, getattr(ref, finished))
 
 
 def test_train_resume_leaves_no_temp_checkpoint(fork, ref_train, tmp_path):
