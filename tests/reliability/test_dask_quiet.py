@@ -170,6 +170,13 @@ def _group_alive(pgid: int) -> bool:
         return False
 
 
+def _ctrl_c_as_in_a_terminal() -> None:
+    """SIGINT back to its default in the child: a suite started in the background (``cmd &``
+    in a script, as CI runners may) inherits it ignored, and so would the command under test,
+    which then rightly never sees the Ctrl-C."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_on_the_process_group(fork, grab_root, store, tmp_path):
     """SIGINT to the whole process group (what Ctrl-C in a terminal does) mid-prepare with the
     default workers: one line, exit 130, every process of the group gone, the store incomplete
@@ -185,7 +192,7 @@ def test_ctrl_c_on_the_process_group(fork, grab_root, store, tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
     proc = subprocess.Popen([sys.executable, "-c", "import sys, cli; cli.main(sys.argv[1:])", *map(str, argv)],
                             cwd=str(ROOT), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_ctrl_c_as_in_a_terminal)
     try:
         deadline = time.monotonic() + 120
         while _files_done(out) < 1 and proc.poll() is None and time.monotonic() < deadline:

@@ -17,7 +17,9 @@ import make_bad_corpus  # noqa: E402
 KILLED = {"prepare grab", "prepare ho3d", "perturb", "train", "refine", "prepare grab (dask worker)"}
 
 
-def test_reliability_doc_is_current():
+def test_reliability_doc_is_current(request):
+    if request.session.testsfailed:  # a failed test recorded nothing: the doc would differ for that alone
+        pytest.skip(f"{request.session.testsfailed} test(s) failed before; the doc is checked on a green run")
     want_cases = {c.id for c, _ in make_bad_corpus.all_cases()}
     missing = sorted(want_cases - set(RECORD["cases"])) + sorted(KILLED - set(RECORD["kills"]))
     missing += sorted(set(GUARD_GROUPS) - {g["group"] for g in RECORD["guards"].values()})
