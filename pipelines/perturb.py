@@ -51,6 +51,11 @@ def layer_config(split_group) -> tuple[bool, int, bool]:
     return bool(a.get("use_pca", True)), int(a.get("num_pca_comps", 24)), bool(a.get("flat_hand_mean", True))
 
 
+#: The per-frame arrays of the clean split a perturbed view is computed from.
+_INPUTS = ("hand/params/global_orient", "hand/params/hand_pose", "hand/params/transl", "frame/sequence",
+           "frame/is_left", "frame/object", "object/rotation", "object/translation")
+
+
 def perturb_block(task: dict) -> int:
     """Worker task: frames [start, stop) of one split -> that region of the perturbed view."""
     from hoidata.features import object_trees
@@ -99,7 +104,9 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
     mano_paths = resolve_mano(group, mano, p)
     splits = splits or st.ground_truth_splits(group)  # a split without ground truth has nothing to perturb
     for s in splits:
-        st.split_group(group, s, p, "hoi perturb adds noise to the clean hand's MANO parameters")
+        sg = st.checked(st.split_group(group, s, p, "hoi perturb adds noise to the clean hand's MANO parameters"), p)
+        for arr in _INPUTS:  # every chunk present (one listing per array), before a view is begun or replaced
+            sg[arr].verify()
     params = {"mode": mode, "sigmas": asdict(sigmas), "seed": int(seed), "splits": list(splits),
               "mano": st.hoi_attrs(group).get("mano")}
     ledger_name = f"hoi-ledger-{view.replace('/', '-')}.json"

@@ -309,3 +309,21 @@ def test_absurd_source_coordinates_default_workers(small_root, tmp_path):
     _guard("grab-absurd-transl-dask", "rhand.params.transl + 1e5 m, local dask cluster",
            "hoi prepare grab ROOT ... (default --workers)", line[len("error: "):].replace(str(root), "<tmp>/root"),
            "source files; no complete store")
+
+
+def test_perturb_refuses_a_missing_chunk_of_its_input(ref_grab, tmp_path):
+    """perturb reads the clean hand's MANO parameters: a chunk of them missing would read as NaN
+    and give a NaN view; refused (default --workers) before any view is begun."""
+    store = tmp_path / "s.zarr"
+    shutil.copytree(ref_grab.store, store)
+    arr = "test/hand/params/transl"
+    gone = _chunk_files(store, arr)[1]
+    gone.unlink()
+    key = "/".join(gone.relative_to(store / arr).parts)
+    before = store_digest(store)
+    r = CliRunner().invoke(cli, ["perturb", str(store), "--mode", "pose", "--quiet"])
+    line = _refused(r)
+    assert f"{store}: {arr}: chunk {key} " in line and "missing" in line, line
+    assert store_digest(store) == before and not (store / "test" / "perturbed").exists()
+    _guard("perturb-deleted-chunk", f"clean input chunk deleted ({arr})", "hoi perturb STORE --mode pose",
+           line[len("error: "):].replace(str(store), "<tmp>/s.zarr"), "store bytes; no view begun")
