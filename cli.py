@@ -127,8 +127,7 @@ def _no_room_line(ctx: click.Context, args: list[str], err: OSError) -> str:
     where = err.filename
     if where is None and sub is not None:
         where = sub.params.get("out") or sub.params.get("store")
-    resume = cmd is not None and any(p.name == "resume" for p in getattr(cmd, "params", []))
-    how = "rerun with --resume to continue" if resume else "rerun the command"
+    how = "rerun with --resume to continue" if _has_resume(cmd) else "rerun the command"
     return (f"error: {where or 'output'}: write failed: {_NO_ROOM[err.errno]} ([Errno {err.errno}]); what was "
             f"written before is kept: free space (or raise the limit) and {how}")
 
@@ -138,18 +137,14 @@ def _debug(ctx: click.Context) -> bool:
     return bool((root.obj or {}).get("debug"))
 
 
+def _has_resume(cmd) -> bool:
+    return cmd is not None and any(p.name == "resume" for p in getattr(cmd, "params", []))
+
+
 def _interrupted(ctx: click.Context, args: list[str]) -> str:
     """The one line for Ctrl-C (``args``: the command line below the root group): how to finish
     the run, where the command has --resume."""
-    cmd = ctx.command
-    try:
-        while isinstance(cmd, click.Group) and args:
-            _, cmd, args = cmd.resolve_command(ctx, args)
-    except click.ClickException:
-        cmd = None
-    if cmd is not None and any(p.name == "resume" for p in cmd.params):
-        return "interrupted: rerun with --resume to continue"
-    return "interrupted"
+    return "interrupted: rerun with --resume to continue" if _has_resume(_sub_context(ctx, args)[0]) else "interrupted"
 
 
 class FiniteFloat(click.ParamType):

@@ -1,6 +1,6 @@
 """One sequence's hand -> the clean view's frames (pure; the pipeline runs it per task).
 
-The protocol of DESIGN section 3, in order, for one sequence and one hand:
+The TOCH / HST-Net protocol (docs/formats.md), in order, for one sequence and one hand:
 
 1. keep every ``step``-th source frame;
 2. drop frames where the *other* hand touches the object (GRAB contact labels);
@@ -28,7 +28,7 @@ from .mano import ManoLayer, wrist_centre
 
 @dataclass(frozen=True)
 class ProtocolParams:
-    """Frame selection parameters (DESIGN section 3 defaults)."""
+    """Frame selection parameters (the protocol's defaults)."""
 
     step: int = 4
     max_distance: float = 0.15

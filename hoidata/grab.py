@@ -1,4 +1,4 @@
-"""Reading GRAB: the root layout, sequence npz files, meshes (DESIGN section 4).
+"""Reading GRAB: the root layout, sequence npz files, meshes (docs/formats.md).
 
 GRAB's ``.npz`` files hold each top-level key as a 0-d object array, i.e. a pickle.
 Pickles are untrusted, so :func:`load_npz` reads object members through the

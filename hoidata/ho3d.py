@@ -1,6 +1,6 @@
 """Reading HO3D (v2/v3) roots: frame lists, meta pickles, YCB models.
 
-Layout (DESIGN section 4)::
+Layout (docs/formats.md)::
 
     <root>/train/<SEQ>/meta/NNNN.pkl       handPose (48,), handTrans (3,), handBeta (10,),
                                            handJoints3D (21,3), objRot (3,1), objTrans (3,),

@@ -1,4 +1,4 @@
-"""Evaluation metrics of the protocol (DESIGN.md section 3), pure numpy/scipy.
+"""Evaluation metrics of the protocol (docs/results.md), pure numpy/scipy.
 
 Units: inputs are metres; MPJPE/MPVPE/penetration are returned in mm, acceleration error in
 mm/frame^2, intersection volume in cm^3, contact IoU in %.

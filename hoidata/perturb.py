@@ -1,4 +1,4 @@
-"""Synthetic perturbation of MANO parameters (TOCH / HST-Net protocol, DESIGN section 3).
+"""Synthetic perturbation of MANO parameters (TOCH / HST-Net protocol; docs/formats.md).
 
 i.i.d. Gaussian noise per frame on the parameters of the layer that made the clean
 hand: global orientation (axis-angle, rad), hand pose (GRAB: 24 PCA coefficients;

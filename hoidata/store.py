@@ -1,4 +1,4 @@
-"""The Zarr store, schema version 1 (see docs/store.md and DESIGN section 2).
+"""The Zarr store, schema version 1 (see docs/store.md).
 
 A store is a Zarr v3 group with consolidated metadata::
 
@@ -190,7 +190,7 @@ def hand_pose_dim(split_group) -> int:
 
 def compressors():
     """lz4 through blosc with byte shuffle: float32 vertices compress only ~1.2-1.3x, and
-    lz4 decodes ~5x faster than zstd at the same ratio (DESIGN section 5)."""
+    lz4 decodes ~5x faster than zstd at the same ratio (docs/store.md, Chunking)."""
     import zarr
 
     return zarr.codecs.BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")

@@ -39,7 +39,7 @@ from hoidata.nearest import delaunay_graph
 from hoidata.progress import progress_bar
 from .runner import dask_client, keep_large_allocations, run_in_order
 
-#: TOCH / HST-Net split of GRAB by object (DESIGN section 3); every other object is train.
+#: TOCH / HST-Net split of GRAB by object (docs/formats.md); every other object is train.
 DEFAULT_SPLITS = {
     "test": ["mug", "wineglass", "camera", "binoculars", "fryingpan", "toothpaste"],
     "val": ["apple", "toothbrush", "elephant", "hand"],

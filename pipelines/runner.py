@@ -412,4 +412,7 @@ def run_in_order(client: Any, fn: Callable[..., Any], items: Sequence[Any], *,
             yield i, result
     finally:
         for fut in futures.values():
-            fut.cancel()
+            try:
+                fut.cancel()
+            except Exception:  # the generator was closed after its cluster (a Ctrl-C): nothing left to cancel
+                pass

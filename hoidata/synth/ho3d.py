@@ -1,7 +1,7 @@
 """A small synthetic HO3D (v3 layout) root, for tests and demos of :mod:`hoidata.ho3d`.
 
 HO3D's images, annotations and YCB models are licensed, so :func:`write_ho3d_root` writes
-stand-ins under the same layout, keys, shapes and dtypes (DESIGN section 4)::
+stand-ins under the same layout, keys, shapes and dtypes (docs/formats.md)::
 
     <out>/train/<SEQ>/meta/NNNN.pkl        train metas (protocol-2 pickles of plain dicts)
     <out>/evaluation/<SEQ>/meta/NNNN.pkl   evaluation metas (no hand parameters)

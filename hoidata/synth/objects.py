@@ -19,7 +19,7 @@ Conventions of every mesh returned by :func:`object_mesh`:
   (every primitive is tessellated from one target edge length).
 
 ``TEST_OBJECTS`` / ``VAL_OBJECTS`` / ``TRAIN_OBJECTS`` are the TOCH/HST-Net split by object
-(DESIGN section 3). :func:`grasp_hint` gives a plausible grasp site and approach mode per
+(docs/formats.md). :func:`grasp_hint` gives a plausible grasp site and approach mode per
 object for the motion generator.
 """
 
@@ -66,7 +66,7 @@ FULL_TARGET, FULL_RANGE = 30000, (20000, 50000)
 
 
 def split_of(name: str) -> str:
-    """``"test"``, ``"val"`` or ``"train"`` for an object name (DESIGN section 3)."""
+    """``"test"``, ``"val"`` or ``"train"`` for an object name (the TOCH / HST-Net split by object)."""
     if name in TEST_OBJECTS:
         return "test"
     if name in VAL_OBJECTS:

@@ -35,6 +35,19 @@ def _code(text: str) -> str:
     return "`" + text.replace("`", "'").replace("|", "\\|") + "`"
 
 
+def _tables(cases: dict, groups, last: str, cells) -> list[str]:
+    """One table per group of ``cases`` (sorted by id): case, input, then ``cells(case)``."""
+    out = []
+    for group, title in groups:
+        rows = [(cid, c) for cid, c in sorted(cases.items()) if c["group"] == group]
+        if not rows:
+            continue
+        out += [f"### {title}", "", f"| case | input | command | message | {last} |", "|---|---|---|---|---|"]
+        out += ["| " + " | ".join([cid, c["what"], *cells(c)]) + " |" for cid, c in rows]
+        out.append("")
+    return out
+
+
 def render(record: dict) -> str:
     cases, kills = record["cases"], record["kills"]
     out = [
@@ -92,15 +105,8 @@ def render(record: dict) -> str:
         "message. `<case>` is the case's folder.",
         "",
     ]
-    for group, title in GROUPS:
-        rows = [(cid, c) for cid, c in sorted(cases.items()) if c["group"] == group]
-        if not rows:
-            continue
-        out += [f"### {title}", "", "| case | input | command | message | `--skip-bad` |", "|---|---|---|---|---|"]
-        for cid, c in rows:
-            out.append(f"| {cid} | {c['what']} | `{c['command']}` | {_code(c['message'])} | "
-                       f"{c['skip_bad'] or '-'} |")
-        out.append("")
+    out += _tables(cases, GROUPS, "`--skip-bad`",
+                   lambda c: [f"`{c['command']}`", _code(c["message"]), c["skip_bad"] or "-"])
     guards = record.get("guards", {})
     if guards:
         out += [
@@ -113,14 +119,8 @@ def render(record: dict) -> str:
             "test's folder.",
             "",
         ]
-        for group, title in GUARD_TITLES:
-            rows = [(cid, c) for cid, c in sorted(guards.items()) if c["group"] == group]
-            if not rows:
-                continue
-            out += [f"### {title}", "", "| case | input | command | message | kept unchanged |", "|---|---|---|---|---|"]
-            for cid, c in rows:
-                out.append(f"| {cid} | {c['what']} | {_code(c['command'])} | {_code(c['message'])} | {c['kept']} |")
-            out.append("")
+        out += _tables(guards, GUARD_TITLES, "kept unchanged",
+                       lambda c: [_code(c["command"]), _code(c["message"]), c["kept"]])
     out += [
         "## Fuzz",
         "",
