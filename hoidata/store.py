@@ -293,8 +293,11 @@ def hoi_attrs(group) -> dict:
     return dict(group.attrs.get("hoi", {}))
 
 
-def open_store(path: str | os.PathLike, mode: str = "r", require_complete: bool = True):
-    """Open a store and check it is a hoi store of schema 1 (and complete).
+def open_group(path: str | os.PathLike, mode: str = "r", require_complete: bool = True):
+    """The zarr group of a store, checked to be a hoi store of schema 1 (and complete).
+
+    The writers' door (``mode="r+"``) and the raw group under :func:`hoidata.open_store`, which
+    readers use (docs/store.md).
 
     Raises :class:`StoreError` with the path and the reason otherwise. ``mode="r+"`` opens
     for adding views; metadata is read without the consolidated copy so it is current.

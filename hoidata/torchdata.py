@@ -18,6 +18,7 @@ import os
 from collections import OrderedDict
 
 import numpy as np
+import torch.utils.data
 
 from . import store as st
 from .errors import StoreError
@@ -86,8 +87,9 @@ class _ChunkCache:
         return np.concatenate(parts, axis=0)
 
 
-class WindowDataset:
-    """Windows of ``split`` with inputs from ``view`` (a torch map-style Dataset).
+class WindowDataset(torch.utils.data.Dataset):
+    """Windows of ``split`` with inputs from ``view``: a map-style ``torch.utils.data.Dataset``
+    (``Split.windows`` in :mod:`hoidata.reader` builds one).
 
     Parameters
     ----------
@@ -101,7 +103,8 @@ class WindowDataset:
     Each item is a dict of numpy arrays (the default collate makes tensors):
     ``verts_in (T,778,3) f4`` m, ``feat_in (T,778,3A) f4`` m, ``verts_gt (T,778,3)``,
     ``joints_gt (T,21,3)``, ``rotation (T,3,3)``, ``translation (T,3)``, ``object_centre
-    (T,3)`` (the posed centroid of the object's samples), ``object_points (P,3)`` local,
+    (T,3)`` (the posed centre of the object, :meth:`hoidata.reader.Split.object_centres`),
+    ``object_points (P,3)`` local,
     ``is_left (T,) bool``, ``window``, ``start``, ``sequence``, ``object`` (ints).
     """
 
@@ -115,7 +118,7 @@ class WindowDataset:
         self.anchor = anchor
         self.feature_array = ANCHORS[anchor]
         self.cache_mb = cache_mb
-        group = st.open_store(self.store)
+        group = st.open_group(self.store)
         sg = st.split_group(group, split, self.store,
                             "training and validation windows need the clean hand as their target")
         vg = st.open_view(sg, view, self.store)
@@ -140,13 +143,15 @@ class WindowDataset:
     # -- lazily opened per process
     def _open(self):
         if self._group is None or self._pid != os.getpid():
-            import zarr
+            from .reader import open_store
 
             # checked again where the reading starts (a worker, or after a writer began): a store
             # or view being (re)written is refused, never read as fill values
-            st.open_view(st.open_store(self.store)[self.split], self.view, self.store)
-            self._group = zarr.open_group(self.store, mode="r")
-            sg = self._group[self.split]
+            store = open_store(self.store)
+            split = store[self.split]
+            split.view(self.view)
+            self._group = store.group
+            sg = split.group
             vg = sg if st.view_path(self.view) == "" else sg[self.view]
             self._arrays = {
                 "verts_in": vg["hand/verts"], "feat_in": vg[self.feature_array],
@@ -154,9 +159,8 @@ class WindowDataset:
                 "rotation": sg["object/rotation"], "translation": sg["object/translation"],
                 "object": sg["frame/object"], "sequence": sg["frame/sequence"], "is_left": sg["frame/is_left"],
             }
-            points = self._group["objects/points"][:]
-            self._points = points
-            self._centroids = points.astype(np.float64).mean(axis=1)
+            self._points = store.object_points
+            self._centroids = store.object_centroids  # the one object centre, as refine uses
             self._cache = _ChunkCache(int(self.cache_mb * 2**20), check=self._check_block)
             self._pid = os.getpid()
         return self._arrays

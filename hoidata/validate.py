@@ -37,7 +37,7 @@ def validate_store(path: str | os.PathLike, sample: int = 64, seed: int = 0, tol
     p = os.fspath(path)
     problems: list[str] = []
     try:
-        group = st.open_store(p)
+        group = st.open_group(p)
     except StoreError as err:
         return [str(err)]
     attrs = st.hoi_attrs(group)

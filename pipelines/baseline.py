@@ -50,7 +50,7 @@ def run_baseline(path: str | os.PathLike, *, view: str, method: str, name: str |
     if frame not in FRAMES:
         raise StoreError(f"--frame {frame!r}: one of {', '.join(FRAMES)}")
     p = os.fspath(path)
-    group = st.open_store(p, mode="r+")
+    group = st.open_group(p, mode="r+")
     splits = splits or st.ground_truth_splits(group)
     for s in splits:
         st.split_group(group, s, p, "hoi baseline writes baselines to compare with the clean hand")

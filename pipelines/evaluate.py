@@ -83,7 +83,7 @@ def evaluate_store(path: str | os.PathLike, *, split: str = "test", views: list[
     iv_cm3, ciou_pct, pd_mm, accel_mm, frames, ciou_frames, ciou_skipped}}}``.
     """
     p = os.fspath(path)
-    group = st.open_store(p)
+    group = st.open_group(p)
     sg = st.split_group(group, split, p, "hoi eval compares views with the clean hand")
     views = views or st.list_views(sg)[1:]
     if not views:

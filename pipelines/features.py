@@ -26,7 +26,7 @@ def compute_features(path: str | os.PathLike, *, view: str = "clean", anchor: st
     if anchor not in ANCHORS:
         raise StoreError(f"--anchor {anchor!r}: one of {', '.join(ANCHORS)}")
     p = os.fspath(path)
-    group = st.open_store(p, mode="r+")
+    group = st.open_group(p, mode="r+")
     points = group["objects/points"][:]
     clean = st.view_path(view) == ""
     if splits:

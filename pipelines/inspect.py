@@ -23,7 +23,7 @@ def _du(path: str) -> int:
 def inspect_store(path: str | os.PathLike) -> dict:
     """Summary of a store: attrs, objects, and per split frames/clips/windows/views/bytes."""
     p = os.fspath(path)
-    group = st.open_store(p)  # a store being written (or killed) is refused: its arrays may hold fill values
+    group = st.open_group(p)  # a store being written (or killed) is refused: its arrays may hold fill values
     attrs = st.hoi_attrs(group)
     info: dict = {"store": p, "schema": attrs.get("schema"), "complete": bool(attrs.get("complete")),
                   "dataset": attrs.get("dataset"), "created_by": attrs.get("created_by"),

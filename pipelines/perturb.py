@@ -100,7 +100,7 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
     name = mode if name is None else name  # an empty --name is refused, not the default
     st.check_view_name(name)
     view = f"perturbed/{name}"
-    group = st.open_store(p, mode="r+")
+    group = st.open_group(p, mode="r+")
     mano_paths = resolve_mano(group, mano, p)
     splits = splits or st.ground_truth_splits(group)  # a split without ground truth has nothing to perturb
     for s in splits:

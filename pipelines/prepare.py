@@ -261,7 +261,7 @@ def _remove_store(path: str) -> None:
     # anything else raises before a byte changes
     if "://" not in path or path.startswith("file://"):
         check_store_out(path)
-    st.set_hoi_attrs(st.open_store(path, mode="r+", require_complete=False), complete=False, writing=True)
+    st.set_hoi_attrs(st.open_group(path, mode="r+", require_complete=False), complete=False, writing=True)
     if "://" in path and not path.startswith("file://"):
         import fsspec
 
@@ -481,7 +481,7 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
     exists = place == "store" or (place == "remote" and st.store_exists(out))
     ledger = read_ledger(out) if exists else None
     if exists and not overwrite:
-        group = st.open_store(out, mode="r+", require_complete=False)
+        group = st.open_group(out, mode="r+", require_complete=False)
         attrs = st.hoi_attrs(group)
         if attrs.get("complete") and not resume:
             raise StoreError(f"{out}: a complete store already exists; use --overwrite to replace it "

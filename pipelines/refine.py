@@ -28,7 +28,7 @@ from hoidata.progress import progress_bar
 from hoidata.safe_pickle import sha256_file
 from hstnet.postopt import PostOptConfig, fit_clip
 from hstnet.refine import refine_clip
-from hstnet.train import load_checkpoint, model_from_checkpoint
+from hstnet.checkpoint import load_checkpoint, model_from_checkpoint
 
 from .baseline import PREDICTION_SPECS, begin_view, end_view
 from .framewriter import SplitWriter
@@ -50,7 +50,7 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
     p = os.fspath(path)
     st.check_view_name(name)
     st.check_view_name(f"{name}-coarse")  # post-optimisation also writes NAME-coarse
-    group = st.open_store(p, mode="r+")
+    group = st.open_group(p, mode="r+")
     sg = st.split_group(group, split, p)
     if st.view_path(view) == "" and not st.has_ground_truth(sg):
         st.require_ground_truth(sg, p, "refine a view of it instead: import a tracker's output with "

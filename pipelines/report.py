@@ -40,7 +40,7 @@ BASELINES = (("gaussian", "gaussian", {"sigma": 2.0}, "Gaussian smoothing (sigma
 
 
 def _ensure_perturbed(path: str, split: str, mode: str, sigmas: Sigmas, name: str, seed: int) -> str:
-    g = st.open_store(path)
+    g = st.open_group(path)
     view = f"perturbed/{name}"
     if view in g[split]:
         a = g[split][view].attrs
@@ -52,7 +52,7 @@ def _ensure_perturbed(path: str, split: str, mode: str, sigmas: Sigmas, name: st
 
 
 def _label(ckpt_path: str) -> str:
-    from hstnet.train import load_checkpoint
+    from hstnet.checkpoint import load_checkpoint
 
     cfg = load_checkpoint(ckpt_path).get("model_config", {})
     bits = [cfg.get("preset", "?")]
@@ -71,7 +71,7 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
     p = os.fspath(path)
     checkpoints = list(checkpoints or [])
     tasks = TASKS if table == 1 else [TASKS[-1]]
-    g = st.open_store(p)
+    g = st.open_group(p)
     if split in g:
         st.require_ground_truth(g[split], p, "hoi report evaluates against the clean hand")
     out = {"table": table, "store": p, "split": split, "tasks": []}

@@ -62,7 +62,7 @@ def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
     check_file_out(out, overwrite=overwrite)
     if not views:
         raise StoreError("no views given (e.g. clean, perturbed/<name>, predictions/<name>)")
-    g = st.open_store(p)
+    g = st.open_group(p)
     sg = st.split_group(g, split, p, "hoi show draws the clean hand beside the views")
     names = np.array([str(x) for x in sg["sequences/name"][:]], dtype=object)
     sequence = str(sequence)

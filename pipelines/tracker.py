@@ -64,7 +64,7 @@ def import_tracker(path: str | os.PathLike, sources: list[str | os.PathLike], *,
                    name: str = "tracker", mano: str | None = None, overwrite: bool = False) -> dict:
     """Write ``<split>/perturbed/<name>`` from tracker files (a list of files or folders of ``*.npz``)."""
     p = os.fspath(path)
-    group = st.open_store(p, mode="r+")
+    group = st.open_group(p, mode="r+")
     sg = st.split_group(group, split, p)
     view = f"perturbed/{st.check_view_name(name)}"
     if view in sg and not overwrite:

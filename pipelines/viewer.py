@@ -49,7 +49,7 @@ def build_html(path: str | os.PathLike, *, split: str, sequence: str, views: lis
     (:func:`pipelines.outputs.check_file_out`)."""
     check_file_out(out, overwrite=overwrite)
     p = os.fspath(path)
-    g = st.open_store(p)
+    g = st.open_group(p)
     sg = st.split_group(g, split, p, "hoi show draws the clean hand beside the views")
     frames = sequence_frames(g, split, sequence)
     views = views or ["clean"]

@@ -19,7 +19,8 @@ from hoidata.perturb import mode_sigmas
 from hoidata.torchdata import ChunkAwareSampler, WindowDataset
 from hstnet.model import (gaussian_lowpass, HierarchicalTemporalEncoder, HSTNet, PointNetSpatialEncoder, ReconstructionDecoder,
                           SpatialBlock, ball_query, farthest_point_sample, preset)
-from hstnet.train import TrainConfig, load_checkpoint, train
+from hstnet.checkpoint import load_checkpoint
+from hstnet.train import TrainConfig, train
 from pipelines.perturb import perturb_store
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -284,7 +285,7 @@ def test_ddp_two_processes_on_cpu(tstore, tmp_path):
 def test_checkpoint_from_before_new_config_fields_loads_as_trained(template):
     """A tiny checkpoint written before frame/base_sigma/decoder_lowpass existed rebuilds
     with their literal-paper defaults (what it was trained with), not today's preset."""
-    from hstnet.train import model_from_checkpoint
+    from hstnet.checkpoint import model_from_checkpoint
 
     old = HSTNet(preset("tiny", frame="window", base_sigma=0.0, decoder_lowpass=(), base_mix=False), template)
     cfg = {"preset": "tiny", **old.cfg.to_dict()}

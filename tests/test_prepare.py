@@ -186,9 +186,9 @@ def test_resume_after_a_crash_gives_the_same_bytes(store, grab_root, mano_dir, t
     with pytest.raises(RuntimeError, match="injected"):
         prepare_grab(grab_root, mano_dir, out, workers=0, show_progress=False, log=quiet, _fail_after=5)
     with pytest.raises(StoreError, match="hoi.complete|incomplete"):
-        from hoidata.store import open_store
+        from hoidata.store import open_group
 
-        open_store(out)
+        open_group(out)
     with pytest.raises(StoreError, match="--resume"):
         prepare_grab(grab_root, mano_dir, out, workers=0, show_progress=False, log=quiet)
     prepare_grab(grab_root, mano_dir, out, workers=0, resume=True, show_progress=False, log=quiet)

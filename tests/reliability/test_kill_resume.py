@@ -50,10 +50,10 @@ def _assert_same_store(got: Path, want: Path) -> None:
 def _hoi_state(path: Path):
     """(complete?, error message): what a reader is told about a store after a kill."""
     from hoidata.errors import StoreError
-    from hoidata.store import open_store
+    from hoidata.store import open_group
 
     try:
-        open_store(path)
+        open_group(path)
         return True, None
     except StoreError as err:
         return False, str(err)
@@ -158,7 +158,7 @@ def test_refine_survives_kills(fork, ref_refine, tmp_path):
 def _same_checkpoint(a: Path, b: Path) -> None:
     import torch
 
-    from hstnet.train import load_checkpoint
+    from hstnet.checkpoint import load_checkpoint
 
     x, y = load_checkpoint(a), load_checkpoint(b)
     for key in ("step", "epoch", "batch_in_epoch", "best_val", "model_name", "model_config"):
@@ -176,7 +176,7 @@ def _same_checkpoint(a: Path, b: Path) -> None:
 
 def test_train_survives_kills(fork, ref_train, tmp_path):
     ref = ref_train
-    from hstnet.train import load_checkpoint
+    from hstnet.checkpoint import load_checkpoint
 
     out = tmp_path / "run"
     fresh = ["train", ref.pstore, "--out", out] + TRAIN
