@@ -16,11 +16,9 @@ import uuid
 import numpy as np
 
 from hoidata import metrics as M
+from hoidata import open_store
 from hoidata import store as st
 from hoidata.errors import StoreError
-from hoidata.mano import load_mano
-
-from hoidata.mano import resolve_mano
 from hoidata.progress import progress_bar
 from .runner import dask_client, run_in_order
 
@@ -28,21 +26,12 @@ COLUMNS = (("mpjpe_mm", "MPJPE mm"), ("mpvpe_mm", "MPVPE mm"), ("iv_cm3", "IV cm
            ("pd_mm", "PD mm"), ("accel_mm", "Accel mm/f^2"))
 
 
-def _object_mesh(group, o: int) -> tuple[np.ndarray, np.ndarray]:
-    vo = group["objects/mesh_vertex_offsets"]
-    fo = group["objects/mesh_face_offsets"]
-    v = group["objects/mesh_vertices"][int(vo[o]):int(vo[o + 1])]
-    f = group["objects/mesh_faces"][int(fo[o]):int(fo[o + 1])]
-    return np.asarray(v, np.float64), np.asarray(f, np.int64)
-
-
 def geometric_block(task: dict) -> dict:
     """Worker task: IV, PD and per-frame contact IoU of each view on some frames."""
-    import zarr
-
+    store = open_store(task["store"])
+    sp = store[task["split"]]
     # the client verified that every chunk exists; a chunk that does not decode is named here
-    g = st.checked(zarr.open_group(task["store"], mode="r", use_consolidated=False), task["store"], missing=False)
-    sg = g[task["split"]]
+    sg = st.checked(sp.group, store.path, missing=False)
     frames = np.asarray(task["frames"])
     objs = sg["frame/object"].get_orthogonal_selection((frames,))
     R = sg["object/rotation"].get_orthogonal_selection((frames,)).astype(np.float64)
@@ -51,12 +40,12 @@ def geometric_block(task: dict) -> dict:
     gt = sg["hand/verts"].get_orthogonal_selection((frames,)).astype(np.float64)
     out: dict[str, dict[str, np.ndarray]] = {}
     gt_contact = np.zeros(gt.shape[:2], bool)
-    meshes = {int(o): _object_mesh(g, int(o)) for o in np.unique(objs)}
+    meshes = {int(o): store.object_mesh_arrays(int(o)) for o in np.unique(objs)}
     for o, (ov, of) in meshes.items():
         sel = objs == o
         gt_contact[sel] = M.contact_masks(gt[sel], ov, of, task["threshold"], R[sel], t[sel])
     for view in task["views"]:
-        vg = sg if view == "clean" else sg[view]
+        vg = sg if view == "clean" else st.checked(sp.view(view).zarr_group, store.path, missing=False)
         v = vg["hand/verts"].get_orthogonal_selection((frames,)).astype(np.float64)
         iv = np.zeros(len(frames))
         pd = np.zeros(len(frames))
@@ -83,21 +72,20 @@ def evaluate_store(path: str | os.PathLike, *, split: str = "test", views: list[
     iv_cm3, ciou_pct, pd_mm, accel_mm, frames, ciou_frames, ciou_skipped}}}``.
     """
     p = os.fspath(path)
-    group = st.open_group(p)
-    sg = st.split_group(group, split, p, "hoi eval compares views with the clean hand")
-    views = views or st.list_views(sg)[1:]
+    store = open_store(p, mano=mano)
+    sp = store.split(split, needs="hoi eval compares views with the clean hand")
+    views = views or sp.views[1:]
     if not views:
         raise StoreError(f"{p}: split {split!r} has no views to evaluate; run hoi perturb or hoi baseline first")
     views = ["clean" if st.view_path(v) == "" else st.view_path(v) for v in views]
-    for v in views:
-        st.open_view(sg, v, p)  # exists and complete
+    # each view exists and is complete; every read is checked: a missing chunk (it reads as NaN /
+    # -1) or one that does not decode is a one-line error naming the array and its frames
+    vgs = {v: sp.view(v) for v in views}
+    sg = sp.clean
     F = sg["hand/verts"].shape[0]
     if F == 0:
         raise StoreError(f"{p}: split {split!r} has no frames")
-    # every read checked: a missing chunk (it reads as NaN / -1) or one that does not decode is a
-    # one-line error naming the array and its frames; the arrays the dask tasks read are verified here
-    sg = st.checked(sg, p)
-    vgs = {v: sg if v == "clean" else st.checked(sg.group[v], p) for v in views}
+    # the arrays the dask tasks read are verified here
     for name in ("frame/object", "object/rotation", "object/translation"):
         sg[name].verify()
     for v in views:
@@ -120,8 +108,7 @@ def evaluate_store(path: str | os.PathLike, *, split: str = "test", views: list[
         frames = np.sort(np.random.default_rng(seed).choice(F, size=frames_sample, replace=False))
     else:
         frames = np.arange(F)
-    mano_paths = resolve_mano(group, mano, p)
-    faces = load_mano(mano_paths.get("right") or next(iter(mano_paths.values())), "right").faces
+    faces = store.hand_faces
     tasks = [{"store": p, "split": split, "views": views, "frames": frames[i:i + block].tolist(),
               "hand_faces": faces, "threshold": threshold, "pitch": pitch} for i in range(0, len(frames), block)]
     parts: dict[str, dict[str, list]] = {v: {"iv": [], "pd": [], "ciou": []} for v in views}

@@ -29,10 +29,12 @@ def _rows(arr, idx: np.ndarray) -> np.ndarray:
     return np.asarray(arr[lo:hi])[idx - lo]
 
 
-def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
+def show_sequence(store, *, split: str, sequence: str, views: list[str], out, hand: str | None = None,
                   frames: list[int] | None = None, width: int = 480, height: int = 360,
                   camera="front", fps: float = 10, overwrite: bool = False) -> dict:
-    """Render ``sequence`` of ``split`` in ``views`` to ``out`` (``.png`` grid or ``.gif``).
+    """Render sequence-hand ``(sequence, hand)`` of ``split`` in ``views`` to ``out`` (``.png``
+    grid or ``.gif``). ``hand`` is ``right`` or ``left``; None takes the sequence's only hand in
+    the split (a one-line error when it has both).
 
     ``frames`` are indices 0..n-1 within the sequence (default: 3 evenly spaced for a PNG,
     every frame for a GIF). A PNG has one row per frame and one column per view, each cell
@@ -44,14 +46,13 @@ def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
     that is not an image of its format needs ``overwrite`` (:func:`pipelines.outputs.check_file_out`).
 
     Returns ``{"path", "bytes", "width", "height", "frames" (the sequence-local indices drawn),
-    "image_frames" (1 for a PNG, the GIF's frame count), "views", "sequence", "split",
+    "image_frames" (1 for a PNG, the GIF's frame count), "views", "sequence", "hand", "split",
     "format", "seconds"}``.
     """
     from hoidata.metrics import contact_masks
 
-    from hoidata import mano as hmano
+    from hoidata import open_store
     from hoidata import render
-    from hoidata import store as st
 
     t0 = time.perf_counter()
     p = os.fspath(store)
@@ -62,15 +63,12 @@ def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
     check_file_out(out, overwrite=overwrite)
     if not views:
         raise StoreError("no views given (e.g. clean, perturbed/<name>, predictions/<name>)")
-    g = st.open_group(p)
-    sg = st.split_group(g, split, p, "hoi show draws the clean hand beside the views")
-    names = np.array([str(x) for x in sg["sequences/name"][:]], dtype=object)
+    hs = open_store(p)
+    sp = hs.split(split, needs="hoi show draws the clean hand beside the views")
     sequence = str(sequence)
-    hit = np.flatnonzero(names == sequence)
-    if len(hit) == 0:
-        raise StoreError(f"{p}: split {split!r}: no sequence {sequence!r} (sequences: {', '.join(names)})")
-    row = int(hit[0])
-    seq_frames = np.flatnonzero(np.asarray(sg["frame/sequence"][:]) == row)
+    row = sp.row(sequence, hand)
+    hand = str(sp.table["hand"][row])
+    seq_frames = sp.frames(sequence, hand)
     n = len(seq_frames)
     if n == 0:
         raise StoreError(f"{p}: split {split!r}: sequence {sequence!r} has no stored frames")
@@ -85,9 +83,9 @@ def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
     fidx = seq_frames[local]
     order = np.argsort(fidx, kind="stable")
 
-    groups = {v: st.open_view(sg, v, p) for v in views}
-    paths = hmano.resolve_mano(g, None, p)
-    hand_faces = np.asarray(hmano.load_mano(paths["right"], "right").faces)
+    groups = {v: sp.view(v) for v in views}
+    sg = sp.clean
+    hand_faces = np.asarray(hs.hand_faces)
 
     def read(arr, idx):
         vals = _rows(arr, idx[order])
@@ -105,19 +103,9 @@ def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
     obj = read(sg["frame/object"], fidx).astype(int)
     R = read(sg["object/rotation"], fidx).astype(np.float64)
     t = read(sg["object/translation"], fidx).astype(np.float64)
-    og = g["objects"]
-    vo, fo = np.asarray(og["mesh_vertex_offsets"][:]), np.asarray(og["mesh_face_offsets"][:])
-    mesh_v, mesh_f = {}, {}
-
-    def object_mesh(o: int):
-        if o not in mesh_v:
-            mesh_v[o] = np.asarray(og["mesh_vertices"][vo[o]:vo[o + 1]], dtype=np.float64)
-            mesh_f[o] = np.asarray(og["mesh_faces"][fo[o]:fo[o + 1]], dtype=np.int64)
-        return mesh_v[o], mesh_f[o]
-
     cells, labels = [], []
     for i in range(len(fidx)):
-        ov, of = object_mesh(int(obj[i]))
+        ov, of = hs.object_mesh_arrays(int(obj[i]))
         posed = ov @ R[i] + t[i]
         row_panels, row_labels = [], []
         for v in views:
@@ -142,6 +130,6 @@ def show_sequence(store, *, split: str, sequence: str, views: list[str], out,
         res = render.render_gif(out, cells, fps=fps, labels=labels, width=width, height=height, view=camera)
     res["image_frames"] = int(res.pop("frames", 1))
     res.update({"frames": [int(x) for x in local],
-                "views": list(views), "sequence": str(sequence), "split": split, "format": ext[1:],
+                "views": list(views), "sequence": str(sequence), "hand": hand, "split": split, "format": ext[1:],
                 "seconds": round(time.perf_counter() - t0, 3)})
     return res

@@ -17,10 +17,9 @@ import json
 import os
 
 import numpy as np
-from hoidata import store as st
+from hoidata import open_store
 from hoidata.errors import StoreError
 from hoidata.metrics import contact_masks
-from hoidata.mano import load_mano, resolve_mano
 
 from .outputs import check_file_out
 
@@ -31,38 +30,36 @@ def _b64(a: np.ndarray) -> str:
     return base64.b64encode(np.ascontiguousarray(a).tobytes()).decode("ascii")
 
 
-def sequence_frames(group, split: str, sequence: str) -> np.ndarray:
-    """Frame indices of ``sequence`` (a ``sequences/name``) in ``split``; StoreError listing names."""
-    sg = group[split]
-    names = [str(n) for n in sg["sequences/name"][:]]
-    rows = [i for i, n in enumerate(names) if n == sequence]
-    if not rows:
-        raise StoreError(f"split {split!r}: sequence {sequence!r} not found (sequences: {', '.join(sorted(set(names)))})")
-    seq = sg["frame/sequence"][:]
-    return np.flatnonzero(np.isin(seq, rows))
-
-
 def build_html(path: str | os.PathLike, *, split: str, sequence: str, views: list[str], out: str | os.PathLike,
-               contact_mm: float = 2.0, overwrite: bool = False) -> dict:
-    """Write the page; returns ``{"path", "bytes", "frames", "views"}``. An existing ``out`` that is
-    not a page of hoi show needs ``overwrite``; a link, a folder or a path in a store is refused
+               hand: str | None = None, contact_mm: float = 2.0, overwrite: bool = False) -> dict:
+    """Write the page of sequence-hand ``(sequence, hand)`` of ``split`` (``hand`` ``right`` or
+    ``left``; None: the sequence's only hand there, a one-line error when it has both); returns
+    ``{"path", "bytes", "frames", "views", "sequence", "hand"}``. An existing ``out`` that is not
+    a page of hoi show needs ``overwrite``; a link, a folder or a path in a store is refused
     (:func:`pipelines.outputs.check_file_out`)."""
     check_file_out(out, overwrite=overwrite)
     p = os.fspath(path)
-    g = st.open_group(p)
-    sg = st.split_group(g, split, p, "hoi show draws the clean hand beside the views")
-    frames = sequence_frames(g, split, sequence)
+    store = open_store(p)
+    sp = store.split(split, needs="hoi show draws the clean hand beside the views")
+    row = sp.row(sequence, hand)
+    hand = str(sp.table["hand"][row])
+    frames = sp.frames(sequence, hand)
+    if len(frames) == 0:
+        raise StoreError(f"{p}: split {split!r}: sequence {sequence!r} has no stored frames")
     views = views or ["clean"]
-    groups = {v: (sg if st.view_path(v) == "" else st.open_view(sg, v, p)) for v in views}
+    groups = {v: sp.view(v) for v in views}
+    sg = sp.clean
     o = int(sg["frame/object"][int(frames[0])])
-    vo, fo = g["objects/mesh_vertex_offsets"][:], g["objects/mesh_face_offsets"][:]
-    ov = g["objects/mesh_vertices"][int(vo[o]):int(vo[o + 1])].astype(np.float32)
-    of = g["objects/mesh_faces"][int(fo[o]):int(fo[o + 1])].astype(np.int32)
+    mesh_v, mesh_f = store.object_mesh_arrays(o)
+    ov, of = mesh_v.astype(np.float32), mesh_f.astype(np.int32)
     R = sg["object/rotation"].get_orthogonal_selection((frames,)).astype(np.float32)
     t = sg["object/translation"].get_orthogonal_selection((frames,)).astype(np.float32)
-    faces = load_mano(resolve_mano(g, None, p)["right"], "right").faces.astype(np.int32)
+    faces = store.hand_faces.astype(np.int32)
     clean_j = sg["hand/joints"].get_orthogonal_selection((frames,))
     centre = sg["hand/verts"].get_orthogonal_selection((frames,)).reshape(-1, 3).mean(axis=0).astype(np.float32)
+    # the title names the hand where the sequence has both in this split
+    both = int((sp.table["name"] == sequence).sum()) > 1
+    title = f"{sequence}, {hand} hand ({split})" if both else f"{sequence} ({split})"
     payload = {"views": [], "frames": int(len(frames)), "quantum": QUANTUM, "centre": centre.tolist(),
                "objV": _b64(ov), "objF": _b64(of), "R": _b64(R), "t": _b64(t - centre),
                "handF": _b64(faces), "sequence": sequence, "split": split,
@@ -76,11 +73,12 @@ def build_html(path: str | os.PathLike, *, split: str, sequence: str, views: lis
         err = np.linalg.norm(vg["hand/joints"].get_orthogonal_selection((frames,)) - clean_j, axis=-1).mean(-1) * 1000
         payload["views"].append({"name": v, "verts": _b64(q), "contact": _b64(np.packbits(contact, axis=1)),
                                  "mpjpe": [round(float(e), 2) for e in err]})
-    html = _TEMPLATE.replace("__DATA__", json.dumps(payload)).replace("__TITLE__", f"{sequence} ({split})")
+    html = _TEMPLATE.replace("__DATA__", json.dumps(payload)).replace("__TITLE__", title)
     out = os.fspath(out)
     with open(out, "w") as fh:
         fh.write(html)
-    return {"path": out, "bytes": os.path.getsize(out), "frames": int(len(frames)), "views": views}
+    return {"path": out, "bytes": os.path.getsize(out), "frames": int(len(frames)), "views": views,
+            "sequence": sequence, "hand": hand}
 
 
 _TEMPLATE = r"""<!doctype html>

@@ -127,3 +127,56 @@ def test_plot_run_and_eval(tmp_path):
     assert _non_white_fraction(res["path"]) > 0.01
     with Image.open(res["path"]) as im:
         assert im.size == (res["width"], res["height"])
+
+
+@pytest.fixture(scope="module")
+def two_hands(store, tmp_path_factory):
+    """A copy of the store whose left-hand row of a split takes the name of one of its right-hand
+    rows (of another length where there is one): one sequence name with both hands.
+    Returns ``(path, split, name, {hand: row}, the left row's own name)``."""
+    import shutil
+
+    import zarr
+
+    s = tmp_path_factory.mktemp("two-hands") / "s.zarr"
+    shutil.copytree(store, s)
+    g = zarr.open_group(str(s), mode="r+")
+    split = next(sp for sp in ("test", "val", "train")
+                 if {"left", "right"} <= {str(h) for h in g[f"{sp}/sequences/hand"][:]})
+    hands = [str(h) for h in g[f"{split}/sequences/hand"][:]]
+    counts = np.bincount(g[f"{split}/frame/sequence"][:], minlength=len(hands))
+    left = hands.index("left")
+    right = max((i for i, h in enumerate(hands) if h == "right"), key=lambda i: counts[i] != counts[left])
+    name, own = str(g[f"{split}/sequences/name"][right]), str(g[f"{split}/sequences/name"][left])
+    g[f"{split}/sequences/name"][left] = name
+    return s, split, name, {"right": right, "left": left}, own
+
+
+def test_show_sequence_picks_the_hand_and_refuses_an_ambiguous_name(store, two_hands, tmp_path):
+    import zarr
+
+    from pipelines.show import show_sequence
+
+    s, split, name, rows, own = two_hands
+    seq = zarr.open_group(str(s), mode="r")[f"{split}/frame/sequence"][:]
+    for hand, row in rows.items():
+        n = int((seq == row).sum())  # the row's frames, plain zarr read
+        with pytest.raises(StoreError, match=rf"has frames 0\.\.{n - 1}; got 1000000$"):
+            show_sequence(s, split=split, sequence=name, hand=hand, views=["clean"], out=tmp_path / "x.png",
+                          frames=[10**6])
+    # the left hand of the shared name draws what the left row drew under its own name
+    res = show_sequence(s, split=split, sequence=name, hand="left", views=["clean"], out=tmp_path / "l.png",
+                        width=96, height=72)
+    ref = show_sequence(store, split=split, sequence=own, views=["clean"], out=tmp_path / "ref.png",
+                        width=96, height=72)
+    assert res["hand"] == ref["hand"] == "left" and res["frames"] == ref["frames"]
+    with Image.open(tmp_path / "l.png") as a, Image.open(tmp_path / "ref.png") as b:
+        assert np.array_equal(np.asarray(a.convert("RGB")), np.asarray(b.convert("RGB")))
+    with pytest.raises(StoreError) as err:
+        show_sequence(s, split=split, sequence=name, views=["clean"], out=tmp_path / "both.png")
+    msg = str(err.value)
+    listed = ", ".join(sorted(rows, key=rows.get))  # the hands in table order
+    assert "\n" not in msg and f"sequence {name!r} has hands {listed}" in msg and "choose one" in msg, msg
+    assert not (tmp_path / "both.png").exists()
+    with pytest.raises(StoreError, match="has no right hand"):
+        show_sequence(store, split=split, sequence=own, hand="right", views=["clean"], out=tmp_path / "x.png")

@@ -129,3 +129,72 @@ def test_show_png_and_plot_through_the_cli(store, tmp_path):
     assert r.exit_code == 0, r.output
     r = runner.invoke(cli, ["plot", "--out", str(tmp_path / "c.png")])
     assert r.exit_code != 0 and "RUN" in r.output
+
+
+@pytest.fixture(scope="module")
+def two_hands(store, tmp_path_factory):
+    """A copy of the store whose left-hand row of a split takes the name of one of its right-hand
+    rows (of another length where there is one): one sequence name with both hands.
+    Returns ``(path, split, name, {hand: row})``."""
+    s = tmp_path_factory.mktemp("two-hands") / "s.zarr"
+    shutil.copytree(store, s)
+    g = zarr.open_group(str(s), mode="r+")
+    split = next(sp for sp in ("test", "val", "train")
+                 if {"left", "right"} <= {str(h) for h in g[f"{sp}/sequences/hand"][:]})
+    hands = [str(h) for h in g[f"{split}/sequences/hand"][:]]
+    counts = np.bincount(g[f"{split}/frame/sequence"][:], minlength=len(hands))
+    left = hands.index("left")
+    right = max((i for i, h in enumerate(hands) if h == "right"), key=lambda i: counts[i] != counts[left])
+    name = str(g[f"{split}/sequences/name"][right])
+    g[f"{split}/sequences/name"][left] = name
+    return s, split, name, {"right": right, "left": left}
+
+
+def _payload(html: str) -> dict:
+    import json
+
+    return json.loads(html.split("const D = ", 1)[1].split(";\nfunction dec", 1)[0])
+
+
+def test_page_picks_the_hand_and_refuses_an_ambiguous_name(two_hands, tmp_path):
+    import base64
+
+    from hoidata.errors import StoreError
+    from pipelines.viewer import QUANTUM, build_html
+
+    s, split, name, rows = two_hands
+    g = zarr.open_group(str(s), mode="r")
+    seq = g[f"{split}/frame/sequence"][:]
+    for hand, row in rows.items():
+        out = tmp_path / f"{hand}.html"
+        res = build_html(s, split=split, sequence=name, hand=hand, views=["clean"], out=out)
+        html = out.read_text()
+        d = _payload(html)
+        sel = np.flatnonzero(seq == row)  # the row's frames, plain zarr reads
+        assert res["hand"] == hand and res["frames"] == d["frames"] == len(sel)
+        assert d["sourceFrames"] == g[f"{split}/frame/source_frame"][:][sel].tolist()
+        assert f"<title>hoi show: {name}, {hand} hand ({split})</title>" in html
+        q = np.frombuffer(base64.b64decode(d["views"][0]["verts"]), np.int16).reshape(len(sel), 778, 3)
+        verts = g[f"{split}/hand/verts"][:][sel]
+        np.testing.assert_allclose(q * QUANTUM + np.asarray(d["centre"], np.float32), verts,
+                                   atol=QUANTUM / 2 + 1e-6)
+        o = int(g[f"{split}/frame/object"][int(sel[0])])
+        vo = g["objects/mesh_vertex_offsets"][:]
+        ov = np.frombuffer(base64.b64decode(d["objV"]), np.float32).reshape(-1, 3)
+        assert np.array_equal(ov, g["objects/mesh_vertices"][int(vo[o]):int(vo[o + 1])])
+    out = tmp_path / "both.html"
+    with pytest.raises(StoreError) as err:
+        build_html(s, split=split, sequence=name, views=["clean"], out=out)
+    msg = str(err.value)
+    listed = ", ".join(sorted(rows, key=rows.get))  # the hands in table order
+    assert "\n" not in msg and f"sequence {name!r} has hands {listed}" in msg and "choose one" in msg, msg
+    assert not out.exists()
+    single = [str(n) for n in g[f"{split}/sequences/name"][:]]
+    lone = next(n for i, n in enumerate(single) if single.count(n) == 1)
+    lone_hand = str(g[f"{split}/sequences/hand"][single.index(lone)])
+    missing = "left" if lone_hand == "right" else "right"
+    with pytest.raises(StoreError, match=f"has no {missing} hand"):
+        build_html(s, split=split, sequence=lone, hand=missing, views=["clean"], out=out)
+    # the only hand of a name needs no hand=, and the title stays as it was
+    res = build_html(s, split=split, sequence=lone, views=["clean"], out=out)
+    assert res["hand"] == lone_hand and f"<title>hoi show: {lone} ({split})</title>" in out.read_text()
