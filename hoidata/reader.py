@@ -311,6 +311,20 @@ class Split:
         start, length = self.clips
         return np.repeat(np.arange(len(start), dtype=np.int64), length)
 
+    @cached_property
+    def sequence_counts(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(frames (S,) int64, clips (S,) int64)``: how many frames and clips of the split
+        each ``sequences/*`` row has (``S`` rows, table order; a clip belongs to the row of its
+        first frame). A ``frame/sequence`` beyond the table is a one-line error."""
+        S = len(self.table["name"])
+        rows = self.frame_rows
+        if len(rows) and (int(rows.min()) < 0 or int(rows.max()) >= S):
+            raise StoreError(f"{self.store.path}: {self.name}/frame/sequence: rows {int(rows.min())}.."
+                             f"{int(rows.max())} outside the {S} rows of sequences/*")
+        start, _ = self.clips
+        return (np.bincount(rows, minlength=S).astype(np.int64),
+                np.bincount(rows[start], minlength=S).astype(np.int64))
+
     def row(self, name: str, hand: str | None = None) -> int:
         """The ``sequences/*`` row of sequence ``name`` and ``hand``; ``hand`` may be left out
         when the sequence has one hand in this split. One-line errors list the choices."""

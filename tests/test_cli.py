@@ -35,3 +35,281 @@ def test_bad_input_is_one_line_and_debug_shows_the_traceback(tmp_path):
 def test_missing_store_is_one_line(tmp_path):
     r = CliRunner().invoke(cli, ["inspect", str(tmp_path / "none.zarr")])
     assert r.exit_code != 0 and len(r.output.strip().splitlines()) == 1 and "none.zarr" in r.output
+
+
+# --------------------------------------------------------------------------- option names
+
+import json  # noqa: E402
+import re  # noqa: E402
+import shutil  # noqa: E402
+from collections import Counter  # noqa: E402
+
+import click  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import zarr  # noqa: E402
+
+#: (command, old spelling, new spelling) of every renamed option
+RENAMED = [(("eval",), "--pred", "--view"), (("show",), "--views", "--view"),
+           (("prepare", "grab"), "--splits", "--split-file"), (("prepare", "ho3d"), "--splits", "--split-file"),
+           (("train",), "--workers", "--loader-workers")]
+
+
+def _listed(help_text: str) -> set[str]:
+    """The long option names --help lists (option lines are indented two spaces; wrapped
+    help text is indented further)."""
+    return {m.group(1) for m in re.finditer(r"^ {2}(?:-\w, )?(--[\w-]+)", help_text, re.M)}
+
+
+def _commands(group=cli, path=()):
+    for name, cmd in group.commands.items():
+        if isinstance(cmd, click.Group):
+            yield from _commands(cmd, (*path, name))
+        else:
+            yield (*path, name), cmd
+
+
+@pytest.mark.parametrize("cmd,old,new", RENAMED, ids=lambda x: " ".join(x) if isinstance(x, tuple) else x)
+def test_renamed_option_help_lists_the_new_name_only(cmd, old, new):
+    r = CliRunner().invoke(cli, [*cmd, "--help"])
+    assert r.exit_code == 0, r.output
+    listed = _listed(r.stdout)
+    assert new in listed and old not in listed, listed
+    assert f"(was {old})" in " ".join(r.stdout.split())
+
+
+def test_one_name_per_concept_in_every_command():
+    """The scheme of `hoi --help`'s "Option names": --workers is dask's, lists of splits are
+    --splits a,b, no command lists an old spelling."""
+    seen = set()
+    for path, cmd in _commands():
+        r = CliRunner().invoke(cli, [*path, "--help"])
+        assert r.exit_code == 0, (path, r.output)
+        listed = _listed(r.stdout)
+        assert not listed & {"--pred", "--views"}, (path, listed)
+        for p in cmd.params:
+            if not isinstance(p, click.Option) or p.hidden:
+                continue
+            if "--workers" in p.opts:
+                assert "dask" in p.help, path
+                seen.add(" ".join(path))
+            if "--splits" in p.opts:
+                assert "Comma-separated splits" in p.help and p.type is click.STRING, path
+            if "--view" in p.opts and p.multiple:
+                assert "repeatable" in p.help, path
+    assert {"prepare grab", "prepare ho3d", "perturb", "eval"} <= seen and "train" not in seen
+    r = CliRunner().invoke(cli, ["--help"])
+    assert "Option names" in r.stdout and "--loader-workers" in r.stdout and "--split-file" in r.stdout
+
+
+@pytest.fixture
+def captured(monkeypatch, tmp_path):
+    """Each renamed command with its pipeline replaced by a recorder: ``captured[cmd]`` is the
+    list of keyword arguments the command passed (one entry per call)."""
+    import hstnet.train
+    import pipelines.evaluate
+    import pipelines.prepare
+    import pipelines.viewer
+
+    calls: dict[str, list] = {"eval": [], "show": [], "prepare grab": [], "prepare ho3d": [], "train": []}
+
+    def record(name, result):
+        def fake(*args, **kwargs):
+            calls[name].append({**kwargs, "args": args})
+            return result
+        return fake
+
+    monkeypatch.setattr(pipelines.evaluate, "evaluate_store",
+                        record("eval", {"split": "test", "frames_geometric": 0, "sampled": False, "views": {}}))
+    monkeypatch.setattr(pipelines.viewer, "build_html",
+                        record("show", {"path": "x.html", "bytes": 0, "frames": 0, "views": []}))
+    monkeypatch.setattr(pipelines.prepare, "prepare_grab", record("prepare grab", {"already_complete": True}))
+    monkeypatch.setattr(pipelines.prepare, "prepare_ho3d", record("prepare ho3d", {"already_complete": True}))
+    monkeypatch.setattr(hstnet.train, "train", record("train", {"out": "r", "step": 0, "best_val_mpjpe_mm": 0.0}))
+    return calls
+
+
+def _renamed_cases(tmp_path):
+    """(command, old, new, the rest of the command line, value given, how to read what reached
+    the pipeline from its keyword arguments, what that should be)."""
+    grab_splits = tmp_path / "grab-splits.json"
+    grab_splits.write_text(json.dumps({"train": ["mug", "apple"], "test": ["camera"]}))
+    ho3d_splits = tmp_path / "ho3d-splits.json"
+    ho3d_splits.write_text(json.dumps({"train": ["ABF10"], "test": ["SM2"]}))
+    s = str(tmp_path / "s.zarr")
+    return [
+        ("eval", "--pred", "--view", ["eval", s, "--json", "--quiet"], "perturbed/balanced",
+         lambda kw: kw["views"], ["perturbed/balanced"]),
+        ("show", "--views", "--view", ["show", s, "--sequence", "s1/mug_drink_1", "--out", str(tmp_path / "p.html")],
+         "clean,perturbed/balanced", lambda kw: kw["views"], ["clean", "perturbed/balanced"]),
+        ("prepare grab", "--splits", "--split-file", ["prepare", "grab", str(tmp_path), "--mano", str(tmp_path),
+                                                      "--out", s, "--quiet"], str(grab_splits),
+         lambda kw: dict(kw["params"].splits), {"train": ["mug", "apple"], "test": ["camera"]}),
+        ("prepare ho3d", "--splits", "--split-file", ["prepare", "ho3d", str(tmp_path), "--mano", str(tmp_path),
+                                                      "--models", str(tmp_path), "--out", s, "--quiet"],
+         str(ho3d_splits), lambda kw: dict(kw["params"].splits), {"train": ["ABF10"], "test": ["SM2"]}),
+        ("train", "--workers", "--loader-workers", ["train", s, "--out", str(tmp_path / "run"), "--quiet"], "3",
+         lambda kw: kw["args"][0].workers, 3),
+    ]
+
+
+def test_old_spellings_work_warn_once_and_exclude_the_new(captured, tmp_path):
+    for cmd, old, new, argv, value, got, want in _renamed_cases(tmp_path):
+        runner = CliRunner()
+        r = runner.invoke(cli, [*argv, new, value])
+        assert r.exit_code == 0, (cmd, r.output)
+        assert "warning" not in r.stderr, (cmd, r.stderr)
+        assert got(captured[cmd][-1]) == want, cmd
+        n = len(captured[cmd])
+        r = runner.invoke(cli, [*argv, old, value])
+        assert r.exit_code == 0, (cmd, r.output)
+        assert r.stderr.splitlines() == [f"warning: hoi {cmd}: {old} is now {new} (the old name goes in the next "
+                                         "release)"], (cmd, r.stderr)
+        assert len(captured[cmd]) == n + 1 and got(captured[cmd][-1]) == want, cmd
+        r = runner.invoke(cli, [*argv, old, value, new, value])
+        assert r.exit_code == 2, (cmd, r.output)
+        assert r.stderr.splitlines() == [f"error: hoi {cmd}: {old} and {new} are one option ({old} is its old "
+                                         f"name): give {new} only (see 'hoi {cmd} --help')"], (cmd, r.stderr)
+        assert len(captured[cmd]) == n + 1, cmd  # nothing ran
+
+
+def test_view_is_repeatable_and_takes_comma_lists(captured, tmp_path):
+    s = str(tmp_path / "s.zarr")
+    show = ["show", s, "--sequence", "s1/mug_drink_1", "--out", str(tmp_path / "p.html")]
+    r = CliRunner().invoke(cli, [*show, "--view", "clean", "--view", "perturbed/balanced,predictions/hst"])
+    assert r.exit_code == 0, r.output
+    kw = captured["show"][-1]
+    assert kw["views"] == ["clean", "perturbed/balanced", "predictions/hst"] and kw["hand"] is None
+    r = CliRunner().invoke(cli, show)  # the default view
+    assert r.exit_code == 0 and captured["show"][-1]["views"] == ["clean"], r.output
+    r = CliRunner().invoke(cli, [*show, "--hand", "left"])
+    assert r.exit_code == 0 and captured["show"][-1]["hand"] == "left", r.output
+    r = CliRunner().invoke(cli, [*show, "--hand", "both"])
+    assert r.exit_code == 2 and len(r.stderr.splitlines()) == 1 and "--hand" in r.stderr
+    r = CliRunner().invoke(cli, ["eval", s, "--json", "--quiet", "--view", "perturbed/balanced",
+                                 "--view", "predictions/a,predictions/b"])
+    assert r.exit_code == 0, r.output
+    assert captured["eval"][-1]["views"] == ["perturbed/balanced", "predictions/a", "predictions/b"]
+    r = CliRunner().invoke(cli, ["eval", s, "--json", "--quiet"])  # no --view: every view of the split
+    assert r.exit_code == 0 and captured["eval"][-1]["views"] is None, r.output
+    n = len(captured["eval"])
+    r = CliRunner().invoke(cli, ["eval", s, "--quiet", "--view", "perturbed/balanced,"])
+    assert r.exit_code == 2 and "empty view name" in r.stderr and len(r.stderr.splitlines()) == 1, r.output
+    assert len(captured["eval"]) == n
+
+
+def test_old_spelling_through_the_real_command(store):
+    r = CliRunner().invoke(cli, ["eval", str(store), "--pred", "perturbed/nope", "--quiet"])
+    assert r.exit_code != 0
+    assert r.stderr.splitlines() == [
+        "warning: hoi eval: --pred is now --view (the old name goes in the next release)",
+        f"error: {store}: view 'perturbed/nope': does not exist in split 'test' (views: clean)"], r.stderr
+
+
+def test_show_hand_and_old_views_through_the_real_command(store, tmp_path):
+    g = zarr.open_group(str(store), mode="r")
+    names, hands = ([str(x) for x in g[f"test/sequences/{k}"][:]] for k in ("name", "hand"))
+    left = next(n for n, h in zip(names, hands) if h == "left" and names.count(n) == 1)
+    out = tmp_path / "left.html"
+    r = CliRunner().invoke(cli, ["show", str(store), "--sequence", left, "--hand", "left", "--views", "clean",
+                                 "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert r.stderr.splitlines() == ["warning: hoi show: --views is now --view (the old name goes in the next "
+                                     "release)"] and out.is_file()
+    r = CliRunner().invoke(cli, ["show", str(store), "--sequence", left, "--hand", "right", "--out", str(out)])
+    assert r.exit_code != 0 and len(r.stderr.splitlines()) == 1, r.output
+    assert "no right hand" in r.stderr and left in r.stderr
+
+
+# --------------------------------------------------------------------------- inspect
+
+
+def _zarr_sequences(path):
+    """Every sequence-hand of a store from plain zarr reads: frames by np.bincount of
+    frame/sequence, clips counted one by one (each clip's frames all of one row)."""
+    g = zarr.open_group(str(path), mode="r")
+    splits = [s for s in ("train", "val", "test", "evaluation") if s in g]
+    assert set(splits) == set(g.group_keys()) - {"objects"}
+    rows = []
+    for s in splits:
+        sg = g[s]
+        t = {k: [str(x) for x in sg[f"sequences/{k}"][:]] for k in ("name", "hand", "subject", "object_name",
+                                                                  "intent")}
+        fs = np.asarray(sg["frame/sequence"][:])
+        frames = np.bincount(fs, minlength=len(t["name"]))
+        clips = Counter()
+        for a, n in zip(sg["clips/start"][:], sg["clips/length"][:]):
+            row = set(fs[int(a):int(a + n)].tolist())
+            assert len(row) == 1
+            clips[row.pop()] += 1
+        rows += [{"split": s, "name": t["name"][i], "hand": t["hand"][i], "frames": int(frames[i]),
+                  "clips": clips[i], "subject": t["subject"][i], "object": t["object_name"][i],
+                  "intent": t["intent"][i]} for i in range(len(t["name"]))]
+    return rows
+
+
+def test_inspect_sequences_against_zarr(store):
+    want = _zarr_sequences(store)
+    assert {r["hand"] for r in want} == {"right", "left"} and len(want) > 5
+    r = CliRunner().invoke(cli, ["inspect", str(store), "--sequences", "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout) == want
+    r = CliRunner().invoke(cli, ["inspect", str(store), "--sequences"])
+    assert r.exit_code == 0, r.output
+    got, split = [], None
+    for line in r.stdout.splitlines():
+        if not line.startswith(" "):
+            split, rest = line.split(": ", 1)
+            mine = [w for w in want if w["split"] == split]
+            assert rest == (f"{len(mine)} sequence-hand(s), {sum(w['frames'] for w in mine)} frames, "
+                            f"{sum(w['clips'] for w in mine)} clips")
+        elif line.split()[0] != "name":  # not the column header
+            name, hand, frames, clips, subject, obj, intent = line.split()
+            got.append({"split": split, "name": name, "hand": hand, "frames": int(frames), "clips": int(clips),
+                        "subject": subject, "object": obj, "intent": intent})
+    assert got == want
+
+
+def test_inspect_sequences_of_a_split_without_ground_truth(ho3d_eval_store):
+    want = _zarr_sequences(ho3d_eval_store)
+    assert any(w["split"] == "evaluation" and w["frames"] for w in want)
+    r = CliRunner().invoke(cli, ["inspect", str(ho3d_eval_store), "--sequences", "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout) == want
+
+
+def test_inspect_says_what_made_each_view(store, tmp_path):
+    s = tmp_path / "s.zarr"
+    shutil.copytree(store, s)
+    runner = CliRunner()
+    r = runner.invoke(cli, ["perturb", str(s), "--mode", "balanced", "--sigma-trans", "0.02", "--splits", "test",
+                            "--workers", "0", "--quiet"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(cli, ["baseline", str(s), "--view", "perturbed/balanced", "--method", "savgol",
+                            "--window", "7", "--splits", "test", "--quiet"])
+    assert r.exit_code == 0, r.output
+    g = zarr.open_group(str(s), mode="r+")
+    # a refined view's attrs as hoi refine records them (pipelines/refine.py), without its arrays
+    made = {"kind": "prediction", "made_by": "hoi refine", "checkpoint": "runs/tiny/best.pt",
+            "checkpoint_sha256": "0" * 64, "input_view": "perturbed/balanced", "stride": 15, "window": 30,
+            "model": "hstnet", "model_config": {"d_model": 8}, "stage": "coarse (network output, blended windows)",
+            "complete": True}
+    g["test"].require_group("predictions/tiny-coarse").attrs.update(made)
+    sig = dict(g["test/perturbed/balanced"].attrs)["sigmas"]
+    assert sig == {"trans": 0.02, "rot": 0.05, "pose": 0.3}
+    r = runner.invoke(cli, ["inspect", str(s)])
+    assert r.exit_code == 0, r.output
+    lines = {ln.split(":", 1)[0].strip(): ln.split(":", 1)[1].strip() for ln in r.stdout.splitlines()
+             if ln.startswith("      view ")}
+    assert lines["view perturbed/balanced"] == "mode balanced, trans 0.02 m, rot 0.05 rad, pose 0.3, seed 0"
+    assert lines["view predictions/savgol"] == ("method savgol (window 7, polyorder 2, world frame), "
+                                                "input perturbed/balanced")
+    assert lines["view predictions/tiny-coarse"] == ("model hstnet (coarse), input perturbed/balanced, "
+                                                     "checkpoint runs/tiny/best.pt")
+    info = json.loads(runner.invoke(cli, ["inspect", str(s), "--json"]).stdout)
+    views = info["splits"]["test"]["views"]
+    assert views["perturbed/balanced"]["sigmas"] == sig
+    assert views["predictions/savgol"]["method"] == "savgol"
+    assert views["predictions/savgol"]["input_view"] == "perturbed/balanced"
+    assert views["predictions/tiny-coarse"]["checkpoint"] == "runs/tiny/best.pt"
+    assert "view perturbed" not in r.stdout.split("  val ")[0]  # only test got the views
