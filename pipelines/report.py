@@ -7,17 +7,28 @@ Tables 3 and 4: the balanced task, one row per checkpoint labelled by its config
 adds the "w/o post-optimization" row of each checkpoint. Table 5: the same rows on a
 store prepared with ``--max-distance 0.30`` (the models trained at 0.15).
 
-Views it needs are created (seeded) when missing and reused when present with the same
-parameters, so a report can be rerun cheaply.
+Each row is a view of the split (``perturbed/<task>``, ``predictions/<task>-<row>``, about
+as large as the split's clean hand each). By default the report makes them in a scratch
+store, a local copy of the root attrs, ``objects/`` and the split's clean arrays (no other
+split, no existing view) in a temp folder, and removes it at the end, on an error or on
+Ctrl-C too: the user's store is only read, and may be remote (an fsspec URL). A perturbed
+view the store already holds with the same mode, sigmas and seed is copied into the scratch
+store instead of being made again. ``keep_views=True`` writes the views into the store
+itself, where a rerun reuses the perturbed ones. docs/store.md describes the layout.
 """
 
 from __future__ import annotations
 
 import os
+import re
+import shutil
+import tempfile
 from dataclasses import asdict
 
 from hoidata import store as st
+from hoidata.errors import HoiError, InputError
 from hoidata.perturb import Sigmas
+from hoidata.progress import progress_bar
 
 from .baseline import run_baseline
 from .evaluate import evaluate_store, format_table
@@ -37,24 +48,48 @@ BASELINES = (("gaussian", "gaussian", {"sigma": 2.0}, "Gaussian smoothing (sigma
              ("savgol", "savgol", {"window": 9, "polyorder": 2}, "Savitzky-Golay (9, 2)"),
              ("gaussian-object", "gaussian", {"sigma": 6.0, "frame": "object"},
               "Gaussian smoothing in the object's frame (sigma 6)"))
+#: What each baseline does, as the progress sentences say it (keyed by view suffix).
+BASELINE_WORDS = {"gaussian": "smoothing with a Gaussian (sigma 2 frames)",
+                  "savgol": "smoothing with a Savitzky-Golay filter (window 9 frames, polynomial order 2)",
+                  "gaussian-object": "smoothing with a Gaussian in the object's frame (sigma 6 frames)"}
+#: Room a scratch store needs beyond its estimate (metadata, a consolidated zarr.json).
+SCRATCH_SLACK_BYTES = 16 << 20
+#: Views are noisier than the clean hand and compress worse: their room is estimated as
+#: this many times the split's clean hand (and features) arrays.
+VIEW_SIZE_FACTOR = 1.5
+#: zarr's LocalStore temp files of a write in progress (not copied into a scratch store).
+_PARTIAL = re.compile(r"\.[0-9a-f]{32}\.partial$")
 
 
-def _ensure_perturbed(path: str, split: str, mode: str, sigmas: Sigmas, name: str, seed: int) -> str:
-    g = st.open_group(path)
-    view = f"perturbed/{name}"
-    if view in g[split]:
-        a = g[split][view].attrs
-        if a.get("complete") and a.get("sigmas") == asdict(sigmas) and a.get("seed") == seed:
-            return view
-    perturb_store(path, mode=mode, sigmas=sigmas, name=name, seed=seed, splits=[split], workers=0,
-                  overwrite=True, show_progress=False)
-    return view
+def _noise_words(sigmas: Sigmas) -> str:
+    """``sigmas`` in words with units, e.g. ``"translation sigma 0.01 m"``."""
+    words = []
+    if sigmas.trans:
+        words.append(f"translation sigma {sigmas.trans:g} m")
+    if sigmas.rot:
+        words.append(f"global orientation sigma {sigmas.rot:g} rad")
+    if sigmas.pose:
+        words.append(f"hand pose sigma {sigmas.pose:g} per coefficient")
+    return ", ".join(words) or "no noise"
+
+
+def _matching_perturbed(group, split: str, view: str, mode: str, sigmas: Sigmas, seed: int) -> bool:
+    """The split holds ``view`` complete, made with ``mode``, ``sigmas`` and ``seed``."""
+    if view not in group[split]:
+        return False
+    a = group[split][view].attrs
+    return bool(a.get("complete")) and a.get("mode") == mode and a.get("sigmas") == asdict(sigmas) \
+        and a.get("seed") == seed
 
 
 def _label(ckpt_path: str) -> str:
-    from hstnet.checkpoint import load_checkpoint
+    """The row label of a checkpoint (its preset and the options that differ from the paper's);
+    the checkpoint is loaded and its model rebuilt, so a bad file fails before any view is made."""
+    from hstnet.checkpoint import load_checkpoint, model_from_checkpoint
 
-    cfg = load_checkpoint(ckpt_path).get("model_config", {})
+    ckpt = load_checkpoint(ckpt_path)
+    model_from_checkpoint(ckpt, os.fspath(ckpt_path))
+    cfg = ckpt.get("model_config", {})
     bits = [cfg.get("preset", "?")]
     for key, default in (("spatial", "hierarchical"), ("temporal", "long-short")):
         if cfg.get(key, default) != default:
@@ -64,46 +99,233 @@ def _label(ckpt_path: str) -> str:
     return f"HST-Net [{', '.join(bits)}]"
 
 
+# --------------------------------------------------------------------------- scratch store
+
+
+def _fs(path: str):
+    """``(filesystem, root path on it)`` of a local path or an fsspec URL."""
+    import fsspec
+
+    fs, root = fsspec.core.url_to_fs(path)
+    return fs, root.rstrip("/")
+
+
+def _files(fs, root: str, rel: str, skip: tuple[str, ...] = ()) -> dict[str, int]:
+    """``{path relative to root: bytes}`` of every file under ``root/rel`` except those under
+    ``root/rel/<s>`` for ``s`` in ``skip`` and zarr's temp files of writes in progress."""
+    base = f"{root}/{rel}"
+    if not fs.isdir(base):
+        return {}
+    out = {}
+    for path, info in fs.find(base, detail=True).items():
+        sub = path[len(base) + 1:]
+        if sub.split("/", 1)[0] in skip or _PARTIAL.search(sub):
+            continue
+        out[f"{rel}/{sub}"] = int(info.get("size") or 0)
+    return out
+
+
+def _copy(fs, root: str, files: list[str], dest: str) -> None:
+    """Copy ``files`` (relative to ``root`` on ``fs``) to the same relative paths under ``dest``."""
+    for rel in files:
+        os.makedirs(os.path.dirname(os.path.join(dest, rel)), exist_ok=True)
+    fs.get([f"{root}/{r}" for r in files], [os.path.join(dest, r) for r in files])
+
+
+def _scratch_size(fs, root: str, split: str, copied: int, views_per_task: int) -> int:
+    """Bytes a scratch store needs: the copy plus one task's views (each estimated from the
+    split's clean ``hand/`` and ``features/`` arrays, times :data:`VIEW_SIZE_FACTOR`)."""
+    per_view = sum(_files(fs, root, f"{split}/hand").values()) + sum(_files(fs, root, f"{split}/features").values())
+    return int(copied + views_per_task * per_view * VIEW_SIZE_FACTOR) + SCRATCH_SLACK_BYTES
+
+
+def _scratch_dir(path: str, need: int, log) -> str:
+    """A new temp folder with ``need`` bytes free: in the system temp folder (``TMPDIR``), else
+    beside a local store; a one-line :class:`HoiError` when neither has the room."""
+    tried = []
+    places = [tempfile.gettempdir()]
+    if "://" not in path or path.startswith("file://"):
+        places.append(os.path.dirname(os.path.abspath(path.removeprefix("file://"))) or ".")
+    for where in places:
+        try:
+            free = shutil.disk_usage(where).free
+        except OSError:
+            continue
+        if free >= need:
+            if tried:
+                log(f"The system temp folder {tried[0][0]} has {tried[0][1] / 1e6:,.0f} MB free, less than the "
+                    f"{need / 1e6:,.0f} MB the scratch store needs; it goes beside the store, in {where}.")
+            return tempfile.mkdtemp(prefix="hoi-report-", dir=where)
+        tried.append((where, free))
+    room = "; ".join(f"{w} has {f / 1e6:,.0f} MB free" for w, f in tried)
+    raise HoiError(f"{path}: hoi report needs about {need / 1e6:,.0f} MB for a scratch store (the split's clean "
+                   f"arrays and one task's views) and {room}; set TMPDIR to a folder with room, or pass "
+                   "--keep-views to write the views into the store itself")
+
+
+def make_scratch_store(path: str, split: str, views_per_task: int = 1, log=print) -> tuple[str, str]:
+    """A local scratch copy of the store at ``path`` (a local path or an fsspec URL) for one split.
+
+    It holds the root ``zarr.json`` (the ``hoi`` attrs), ``objects/`` and ``<split>/`` without
+    its ``perturbed/`` and ``predictions/`` views, copied file by file, with its metadata
+    consolidated anew so that it names only what it holds. Returns ``(temp folder, store
+    path)``; the caller removes the temp folder (``shutil.rmtree``). ``views_per_task``
+    sizes the room it asks for (:func:`_scratch_size`).
+    """
+    fs, root = _fs(path)
+    files = {"zarr.json": int(fs.size(f"{root}/zarr.json"))}
+    files.update(_files(fs, root, "objects"))
+    files.update(_files(fs, root, split, skip=st.VIEW_KINDS))
+    need = _scratch_size(fs, root, split, sum(files.values()), views_per_task)
+    tmp = _scratch_dir(path, need, log)
+    try:
+        log(f"Copying the {split} split's clean arrays ({sum(files.values()) / 1e6:,.1f} MB) into a scratch store in "
+            f"{tmp}; the report's views go there, not into {path}, and are removed at the end.")
+        work = os.path.join(tmp, os.path.basename(root) or "store.zarr")
+        _copy(fs, root, sorted(files), work)
+        st.consolidate(work)
+        st.open_group(work)  # the copy is a complete store of its own
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return tmp, work
+
+
+def _copy_view(path: str, work: str, split: str, view: str) -> None:
+    """Copy ``<split>/<view>`` (and its kind's group metadata) of the store at ``path`` into the
+    local store ``work``, and consolidate ``work``."""
+    fs, root = _fs(path)
+    kind = view.split("/", 1)[0]
+    files = [f"{split}/{kind}/zarr.json", *_files(fs, root, f"{split}/{view}")]
+    _copy(fs, root, files, work)
+    st.consolidate(work)
+
+
+# --------------------------------------------------------------------------- the report
+
+
+def _in_user_terms(err: HoiError, work: str, path: str) -> HoiError:
+    """``err`` with the scratch store's path said as the user's store's scratch copy (a damaged
+    chunk copied from the store, a checkpoint that does not fit the report's views)."""
+    text = " ".join(str(err).replace(work, f"{path} (the report's scratch copy)").split())
+    if isinstance(err, InputError):
+        return InputError(None, None, text)
+    try:
+        return type(err)(text)
+    except TypeError:
+        return HoiError(text)
+
+
+def _steps(tasks: list, table: int, checkpoints: list) -> int:
+    """Steps of the progress bar: per task the perturbed view, each baseline (Table 1), each
+    checkpoint and the evaluation."""
+    return len(tasks) * (2 + (len(BASELINES) if table == 1 else 0) + len(checkpoints))
+
+
 def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | None = None, split: str = "test",
            seed: int = 0, frames_sample: int | None = None, post_opt_iterations: int = 200,
-           smoke: bool = False, log=print) -> dict:
-    """Build one of the paper's tables; returns ``{"table", "tasks": [{title, labels, result}], "text"}``."""
+           smoke: bool = False, keep_views: bool = False, show_progress: bool | None = None, log=print) -> dict:
+    """Build one of the paper's tables on ``split`` of the store at ``path``.
+
+    Returns ``{"table", "store", "split", "views_kept", "tasks": [{title, labels, result}], "text"}``;
+    ``result`` is :func:`pipelines.evaluate.evaluate_store`'s (metrics in mm, cm^3 and %) and
+    ``labels`` maps each view to its row. ``keep_views`` writes the views into the store (else
+    they live in a scratch store that is removed, and the store is only read). ``log`` gets one
+    sentence per stage; ``show_progress`` (None: on a terminal) shows a bar over all stages.
+    """
     p = os.fspath(path)
-    checkpoints = list(checkpoints or [])
+    checkpoints = [os.fspath(c) for c in (checkpoints or [])]
     tasks = TASKS if table == 1 else [TASKS[-1]]
     g = st.open_group(p)
-    if split in g:
-        st.require_ground_truth(g[split], p, "hoi report evaluates against the clean hand")
-    out = {"table": table, "store": p, "split": split, "tasks": []}
-    texts = []
-    if smoke:
-        texts.append("SMOKE RUN: tiny model, short training, small synthetic data. Not a result.")
+    st.split_group(g, split, p, "hoi report evaluates against the clean hand")
+    labels_of = {ck: _label(ck) for ck in checkpoints}  # every checkpoint checked before any work
     from hstnet.postopt import PostOptConfig
 
-    for title, mode, sig, name in tasks:
-        log(f"{title}: views")
-        view = _ensure_perturbed(p, split, mode, sig, name, seed)
-        views, labels = [view], {view: "Perturbation"}
-        if table == 1:
-            for suffix, method, kw, label in BASELINES:
-                bname = f"{name}-{suffix}"
-                run_baseline(p, view=view, method=method, name=bname, splits=[split], overwrite=True,
-                             show_progress=False, **kw)
-                views.append(f"predictions/{bname}")
-                labels[f"predictions/{bname}"] = label
-        for k, ck in enumerate(checkpoints):
-            rname = f"{name}-ckpt{k}"
-            refine_store(p, checkpoint=ck, view=view, split=split, name=rname, overwrite=True,
-                         postopt=PostOptConfig(iterations=post_opt_iterations), show_progress=False)
-            lab = _label(ck)
-            views.append(f"predictions/{rname}")
-            labels[f"predictions/{rname}"] = lab
-            if table == 4:
-                views.append(f"predictions/{rname}-coarse")
-                labels[f"predictions/{rname}-coarse"] = f"{lab} w/o post-optimization"
-        res = evaluate_store(p, split=split, views=views, frames_sample=frames_sample, seed=seed, workers=0,
-                             show_progress=False)
-        out["tasks"].append({"title": title, "labels": labels, "result": res})
-        texts.append(format_table(res, labels, title=f"Table {table}: {title}"))
+    per_task = 1 + (len(BASELINES) if table == 1 else 0) + 2 * len(checkpoints)
+    tmp = None
+    work = p
+    out = {"table": table, "store": p, "split": split, "views_kept": bool(keep_views), "tasks": []}
+    texts = []
+    if smoke:
+        texts.append("This is a smoke run (a tiny model, short training, small synthetic data): its numbers check "
+                     "that the pipeline runs and are not a result.")
+    kept: list[str] = []
+    try:
+        if not keep_views:
+            tmp, work = make_scratch_store(p, split, per_task, log)
+        with progress_bar(f"hoi report, table {table}", _steps(tasks, table, checkpoints), unit="steps",
+                          enabled=show_progress) as advance:
+            for title, mode, sig, name in tasks:
+                view = f"perturbed/{name}"
+                noise = f"{_noise_words(sig)}, seed {seed}"
+                if keep_views and _matching_perturbed(g, split, view, mode, sig, seed):
+                    log(f"{title}: reusing the store's {view} (the {split} split with {noise}).")
+                elif not keep_views and _matching_perturbed(g, split, view, mode, sig, seed):
+                    log(f"{title}: copying the store's {view} (the {split} split with {noise}) into the scratch "
+                        "store.")
+                    _copy_view(p, work, split, view)
+                else:
+                    log(f"{title}: perturbing the {split} split ({noise}).")
+                    perturb_store(work, mode=mode, sigmas=sig, name=name, seed=seed, splits=[split], workers=0,
+                                  overwrite=True, show_progress=False, log=lambda *a, **k: None)
+                advance()
+                views, labels = [view], {view: "Perturbation"}
+                if table == 1:
+                    for suffix, method, kw, label in BASELINES:
+                        bname = f"{name}-{suffix}"
+                        log(f"{title}: {BASELINE_WORDS[suffix]}.")
+                        run_baseline(work, view=view, method=method, name=bname, splits=[split], overwrite=True,
+                                     show_progress=False, **kw)
+                        views.append(f"predictions/{bname}")
+                        labels[f"predictions/{bname}"] = label
+                        advance()
+                for k, ck in enumerate(checkpoints):
+                    rname = f"{name}-ckpt{k}"
+                    log(f"{title}: refining with {ck} (post-optimisation {post_opt_iterations} iterations per "
+                        "clip).")
+                    refine_store(work, checkpoint=ck, view=view, split=split, name=rname, overwrite=True,
+                                 postopt=PostOptConfig(iterations=post_opt_iterations), show_progress=False)
+                    lab = labels_of[ck]
+                    views.append(f"predictions/{rname}")
+                    labels[f"predictions/{rname}"] = lab
+                    if table == 4:
+                        views.append(f"predictions/{rname}-coarse")
+                        labels[f"predictions/{rname}-coarse"] = f"{lab} w/o post-optimization"
+                    advance()
+                frames = st.split_frames(st.open_group(work)[split])
+                sample = (f" (IV, C-IoU and PD on a seeded sample of {frames_sample} frames)"
+                          if frames_sample is not None and frames_sample < frames else "")
+                log(f"{title}: evaluating {len(views)} view{'s' if len(views) != 1 else ''} on {frames} "
+                    f"frames{sample}.")
+                res = evaluate_store(work, split=split, views=views, frames_sample=frames_sample, seed=seed,
+                                     workers=0, show_progress=False)
+                res["store"] = p
+                advance()
+                out["tasks"].append({"title": title, "labels": labels, "result": res})
+                texts.append(format_table(res, labels, title=f"Table {table}, {title}: the {split} split with "
+                                                             f"{noise}."))
+                written = views + [f"predictions/{name}-ckpt{k}-coarse" for k in range(len(checkpoints))
+                                   if table != 4]
+                if keep_views:
+                    kept += written
+                else:  # one task's views at a time in the scratch store
+                    wg = st.open_group(work, mode="r+")
+                    for v in written:
+                        st.remove_view(wg[split], v)
+                    st.consolidate(work)
+    except HoiError as err:
+        if tmp is None or work not in str(err):
+            raise
+        raise _in_user_terms(err, work, p) from None
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+    if keep_views:
+        n_pert = sum(v.startswith("perturbed/") for v in kept)
+        texts.append(f"The report's {len(kept)} views ({n_pert} perturbed, {len(kept) - n_pert} predictions) are kept "
+                     f"in the {split} split of {p}; hoi inspect lists them.")
+    else:
+        texts.append(f"The report's views were made in a scratch store and removed; {p} is unchanged "
+                     "(--keep-views keeps them in the store).")
     out["text"] = "\n\n".join(texts)
     return out

@@ -148,7 +148,7 @@ def test_refine_refuses_to_replace_and_bad_checkpoint(refined, tmp_path):
 def test_report_table_4_rows(refined):
     out, run = refined
     r = CliRunner().invoke(cli, ["report", str(out), "--table", "4", "--checkpoint", str(run / "best.pt"),
-                                 "--iterations", "5", "--smoke", "--json"])
+                                 "--iterations", "5", "--smoke", "--json", "--keep-views"])
     assert r.exit_code == 0, r.output
     import json
 
@@ -159,3 +159,63 @@ def test_report_table_4_rows(refined):
     assert all({"mpjpe_mm", "mpvpe_mm", "iv_cm3", "ciou_pct"} <= set(m) for m in rows.values())
     g = zarr.open_group(str(out), mode="r")
     assert g["test/perturbed/b-0.01-0.3"].attrs["sigmas"] == {"trans": 0.01, "rot": 0.05, "pose": 0.3}
+
+
+def test_object_centre_is_the_same_in_training_and_in_refine(refined, tmp_path, monkeypatch):
+    """The object centre a window is normalised around: the training Dataset's ``object_centre``
+    and the centres refine feeds the model for the same frames are the same numbers, and both are
+    the mean of ``objects/points`` posed with the frame's R, t (read by plain zarr)."""
+    import hstnet.model as hm
+    import pipelines.refine as pr
+    from hoidata import open_store
+
+    out, run = refined
+    store = tmp_path / "c.zarr"
+    shutil.copytree(out, store)
+    per_frame, fed = [], []  # refine's (L, 3) centres per clip; the (B, 3) window centres the model gets
+    real_clip, real_run = pr.refine_clip, hm.run_model
+
+    def clip_spy(model, verts_in, feat_in, centres, *a, **k):
+        per_frame.append(np.array(centres))
+        return real_clip(model, verts_in, feat_in, centres, *a, **k)
+
+    def run_spy(model, v, f, c, R=None, t=None):
+        fed.append(c.detach().cpu().numpy().copy())
+        return real_run(model, v, f, c, R, t)
+
+    monkeypatch.setattr(pr, "refine_clip", clip_spy)
+    monkeypatch.setattr(hm, "run_model", run_spy)
+    pr.refine_store(store, checkpoint=run / "best.pt", view="perturbed/balanced", split="test", name="centres",
+                    post_opt=False, stride=15, batch_size=4, show_progress=False)
+    g = zarr.open_group(str(store), mode="r")
+    sg = g["test"]
+    cs, cl = sg["clips/start"][:], sg["clips/length"][:]
+    assert len(per_frame) == len(cs)
+    refine_centres = np.concatenate(per_frame)  # (F, 3): clips tile the split in order
+    # independent: every frame's object surface samples posed (row vectors: p @ R + t), then averaged
+    o, R, t = sg["frame/object"][:], sg["object/rotation"][:].astype(np.float64), sg["object/translation"][:]
+    pts = g["objects/points"][:].astype(np.float64)
+    ref = np.stack([(pts[o[f]] @ R[f] + t[f]).mean(axis=0) for f in range(len(o))])
+    np.testing.assert_allclose(refine_centres, ref, atol=1e-6)
+    ds = open_store(store)["test"].windows("perturbed/balanced")
+    T = ds.length
+    assert len(ds) > 0
+    for i in range(len(ds)):
+        s = int(ds.starts[i])
+        item = ds[i]
+        assert item["object_centre"].shape == (T, 3)
+        np.testing.assert_array_equal(item["object_centre"], refine_centres[s:s + T])
+    # the window centre the model gets: the mean over the window's frames, as the trainer takes it
+    starts = np.concatenate([a + clip_window_starts(int(n), T, 15) for a, n in zip(cs, cl)])
+    fed = np.concatenate(fed)
+    assert len(fed) == len(starts)
+    shared = 0
+    for i in range(len(ds)):
+        hit = np.flatnonzero(starts == ds.starts[i])
+        if len(hit):
+            shared += 1
+            train_c = torch.as_tensor(ds[i]["object_centre"])[None].mean(dim=1)[0].numpy()
+            # numpy (refine) and torch (trainer) sum 30 float32 values in their own orders: a few ulps
+            np.testing.assert_allclose(fed[hit[0]], train_c, atol=4e-7, rtol=0)
+            np.testing.assert_allclose(fed[hit[0]], ref[int(ds.starts[i]):int(ds.starts[i]) + T].mean(0), atol=1e-6)
+    assert shared >= len(ds) // 2
