@@ -184,6 +184,56 @@ class FiniteFloat(click.ParamType):
         return f"FiniteFloat({self.min}, {self.max})"
 
 
+def renamed(old: str, new: str):
+    """Keep ``old`` working as a hidden alias of the option ``new`` of a command for one release.
+
+    Put it right under ``@cli.command(...)`` (above every ``@click.option``: it looks ``new``
+    up among them). ``old`` takes the same type and ``multiple`` as ``new``, is left out of
+    ``--help`` (``new``'s help ends with "(was OLD)"), and, when given, prints one line
+    ``warning: hoi CMD: OLD is now NEW (...)`` on stderr and passes its value as ``new``'s.
+    Both given is a usage error.
+    """
+    import functools
+
+    from click.core import ParameterSource
+
+    def decorate(f):
+        params = getattr(f, "__click_params__", None) or []
+        target = next((p for p in params if isinstance(p, click.Option) and new in p.opts), None)
+        if target is None or target.is_flag or target.required:
+            raise TypeError(f"renamed({old!r}, {new!r}) on {f.__name__}: no such optional, non-flag option")
+        dest = "_was_" + old.lstrip("-").replace("-", "_")
+        alias = click.Option([old, dest], type=target.type, multiple=target.multiple, nargs=target.nargs,
+                             default=None, hidden=True)
+        target.help = f"{target.help} (was {old})" if target.help else f"(was {old})"
+
+        @functools.wraps(f)
+        def run(*args, **kwargs):
+            ctx = click.get_current_context()
+            value = kwargs.pop(dest)
+            if ctx.get_parameter_source(dest) is ParameterSource.COMMANDLINE:
+                if ctx.get_parameter_source(target.name) is ParameterSource.COMMANDLINE:
+                    raise click.UsageError(f"{old} and {new} are one option ({old} is its old name): give {new} only",
+                                           ctx)
+                click.echo(f"warning: {ctx.command_path}: {old} is now {new} (the old name goes in the next release)",
+                           err=True)
+                kwargs[target.name] = value
+            return f(*args, **kwargs)
+
+        run.__click_params__ = [*params, alias]
+        return run
+
+    return decorate
+
+
+def _view_list(values) -> list[str]:
+    """The views of a repeatable ``--view`` (each may also be a comma-separated list), in order;
+    an empty name is a usage error."""
+    views = [v.strip() for value in values for v in value.split(",")]
+    if any(not v for v in views):
+        raise click.BadParameter(f"{','.join(values)!r}: an empty view name", param_hint="--view")
+    return views
+
 
 @click.group(name="hoi", cls=HoiGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="hoi")
@@ -198,13 +248,22 @@ def cli(ctx: click.Context, debug: bool) -> None:
       hoi prepare grab ROOT ...       GRAB root -> chunked Zarr store (schema v1)
       hoi perturb STORE --mode M      a perturbed view (noise on MANO parameters)
       hoi baseline STORE ...          temporal smoothing baselines -> predictions/NAME
-      hoi eval STORE --pred VIEW      MPJPE, MPVPE, IV, C-IoU, PD, acceleration vs the clean view
+      hoi eval STORE --view VIEW      MPJPE, MPVPE, IV, C-IoU, PD, acceleration vs the clean view
       hoi train STORE --out RUN       train HST-Net (or a registered model) on a perturbed view
       hoi refine STORE --checkpoint   refine a view with a trained model + MANO post-optimisation
       hoi report STORE --table 1      the paper's tables on this store
       hoi show STORE --sequence S     an offline HTML page, PNG grid or GIF of a sequence
       hoi plot RUN / --eval FILE      training curves / metric bars
-      hoi inspect STORE / validate    what a store holds / check it against the contract
+      hoi export STORE --sequence S   per-frame hand and object meshes (PLY/OBJ) for MeshLab/Blender
+      hoi inspect STORE / validate    what a store holds (--sequences: each sequence-hand) / check it
+
+    \b
+    Option names (the same in every command):
+      --split S          one split          --splits a,b    several (comma-separated)
+      --view V           a view (repeatable where a command takes several; show also takes a,b)
+      --workers N        dask worker processes; DataLoader workers are --loader-workers
+      --split-file FILE  a JSON file mapping split -> names (prepare)
+    A renamed option keeps its old name, hidden, for one release (a warning says the new one).
 
     Stores are in metres; reports in mm, cm^3 and %. Run `hoi COMMAND --help` for details.
     """
@@ -326,6 +385,7 @@ def _echo_prepared(out: str, summary: dict) -> None:
 
 
 @prepare.command("grab")
+@renamed("--splits", "--split-file")
 @click.argument("root", type=click.Path())
 @click.option("--mano", required=True, type=click.Path(),
               help="MANO model: a file, a folder with MANO_RIGHT.pkl/MANO_LEFT.pkl, or a folder with mano/.")
@@ -340,8 +400,8 @@ def _echo_prepared(out: str, summary: dict) -> None:
               help="Object surface samples per object.")
 @click.option("--window", default=30, show_default=True, type=click.IntRange(1, 10_000), help="Window length (frames).")
 @click.option("--stride", default=15, show_default=True, type=click.IntRange(1, 10_000), help="Window stride (frames).")
-@click.option("--splits", "splits_file", default=None, type=click.Path(),
-              help="JSON mapping split -> object names (default: the TOCH/GRAB split by object).")
+@click.option("--split-file", "splits_file", default=None, type=click.Path(),
+              help="JSON file mapping split -> object names (default: the TOCH/GRAB split by object).")
 @click.option("--subjects", default=None, help="Comma-separated subjects to include, e.g. s1,s2 (default: all).")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of the object surface sampling.")
 @click.option("--chunk", default=256, show_default=True, type=click.IntRange(1, 1 << 20),
@@ -383,6 +443,7 @@ def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window,
 
 
 @prepare.command("ho3d")
+@renamed("--splits", "--split-file")
 @click.argument("root", type=click.Path())
 @click.option("--mano", required=True, type=click.Path(), help="MANO model (MANO_RIGHT.pkl, or its folder).")
 @click.option("--models", required=True, type=click.Path(), help="YCB models folder: <objName>/textured_simple.obj.")
@@ -396,8 +457,8 @@ def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window,
 @click.option("--points", default=8000, show_default=True, type=click.IntRange(16, 1_000_000))
 @click.option("--window", default=30, show_default=True, type=click.IntRange(1, 10_000))
 @click.option("--stride", default=15, show_default=True, type=click.IntRange(1, 10_000))
-@click.option("--splits", "splits_file", default=None, type=click.Path(),
-              help="JSON mapping split -> sequence names (default: by sequence prefix, see docs/formats.md).")
+@click.option("--split-file", "splits_file", default=None, type=click.Path(),
+              help="JSON file mapping split -> sequence names (default: by sequence prefix, see docs/formats.md).")
 @click.option("--include-evaluation", is_flag=True,
               help="Also write the split 'evaluation': HO3D's evaluation set (evaluation.txt) with object poses, "
                    "the hand's root joint and bounding box, clips and windows, but no hand ground truth; import "
@@ -560,10 +621,12 @@ def baseline_cmd(store, view, method, name, sigma, window, polyorder, frame, spl
 
 
 @cli.command("eval")
+@renamed("--pred", "--view")
 @click.argument("store", type=click.Path())
 @click.option("--split", default="test", show_default=True, help="Split to evaluate.")
-@click.option("--pred", "preds", multiple=True,
-              help="A view to compare with the clean view (repeatable; default: every view of the split).")
+@click.option("--view", "views", multiple=True,
+              help="A view to compare with the clean view (repeatable, or comma-separated; default: every view "
+                   "of the split).")
 @click.option("--frames-sample", default=None, type=click.IntRange(1, None),
               help="Compute IV, C-IoU and PD on a seeded sample of this many frames (the report says so).")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of the frame sample.")
@@ -571,7 +634,7 @@ def baseline_cmd(store, view, method, name, sigma, window, polyorder, frame, spl
 @_parallel_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object per view instead of the table.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def eval_cmd(store, split, preds, frames_sample, seed, mano, workers, scheduler, as_json, quiet):
+def eval_cmd(store, split, views, frames_sample, seed, mano, workers, scheduler, as_json, quiet):
     """Compare views of SPLIT with its clean view: MPJPE and MPVPE (mm, unaligned, world frame),
     IV (cm^3, object voxelised solid at 2 mm inside the wrist-sealed hand), C-IoU (%, contact =
     signed distance within +-2 mm), PD (mm, deepest hand vertex inside the object) and the
@@ -579,11 +642,11 @@ def eval_cmd(store, split, preds, frames_sample, seed, mano, workers, scheduler,
 
     \b
     Example:
-      hoi eval data/grab.zarr --pred perturbed/balanced --pred predictions/gaussian
+      hoi eval data/grab.zarr --view perturbed/balanced --view predictions/gaussian
     """
     from pipelines.evaluate import evaluate_store, format_table
 
-    res = evaluate_store(store, split=split, views=list(preds) or None, frames_sample=frames_sample, seed=seed,
+    res = evaluate_store(store, split=split, views=_view_list(views) or None, frames_sample=frames_sample, seed=seed,
                          mano=mano, workers=0 if workers is None and scheduler is None else workers,
                          scheduler=scheduler, show_progress=False if quiet else None)
     if as_json:
@@ -597,6 +660,7 @@ def eval_cmd(store, split, preds, frames_sample, seed, mano, workers, scheduler,
 
 
 @cli.command("train")
+@renamed("--workers", "--loader-workers")
 @click.argument("store", type=click.Path())
 @click.option("--view", default="perturbed/balanced", show_default=True, help="Input view to refine (the paper trains on balanced).")
 @click.option("--out", required=True, type=click.Path(), help="Run folder: config.json, log.jsonl, last.pt, best.pt.")
@@ -623,7 +687,8 @@ def eval_cmd(store, split, preds, frames_sample, seed, mano, workers, scheduler,
 @click.option("--weight-decay", default=1e-6, show_default=True, type=FiniteFloat(0, B.WEIGHT_DECAY_MAX))
 @click.option("--device", default="auto", show_default=True, type=click.Choice(["auto", "cpu", "cuda"]))
 @click.option("--amp", is_flag=True, help="Mixed precision (bfloat16 on CPU, float16 on CUDA).")
-@click.option("--workers", default=0, show_default=True, type=click.IntRange(0, 64), help="DataLoader workers.")
+@click.option("--loader-workers", "workers", default=0, show_default=True, type=click.IntRange(0, 64),
+              help="torch DataLoader worker processes (0: load in this process).")
 @click.option("--seed", default=0, show_default=True, type=int)
 @click.option("--val-every", default=200, show_default=True, type=click.IntRange(1, None), help="Steps between validations and checkpoints.")
 @click.option("--log-every", default=10, show_default=True, type=click.IntRange(1, None))
@@ -699,7 +764,7 @@ def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterati
     \b
     Example:
       hoi refine data/grab.zarr --checkpoint runs/tiny/best.pt --view perturbed/balanced --name tiny
-      hoi eval data/grab.zarr --pred perturbed/balanced --pred predictions/tiny-coarse --pred predictions/tiny
+      hoi eval data/grab.zarr --view perturbed/balanced --view predictions/tiny-coarse --view predictions/tiny
     A tracker's output on HO3D's evaluation set (prepare ho3d --include-evaluation; no hand
     ground truth there, so no hoi eval; a runnable example in docs/formats.md):
       hoi refine data/ho3d-eval.zarr --tracker tracker_out/ --split evaluation --name mytracker
@@ -744,10 +809,19 @@ def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterati
 @click.option("--iterations", default=200, show_default=True, type=click.IntRange(1, 100000),
               help="Post-optimisation iterations per clip.")
 @click.option("--smoke", is_flag=True, help="Label the table as a smoke run (tiny model, tiny data).")
+@click.option("--keep-views", is_flag=True,
+              help="Write the report's views into STORE (per task a perturbed view, one prediction per baseline "
+                   "and two per checkpoint: 30 views for Table 1 with one checkpoint, each about as large as "
+                   "the split's clean hand) and reuse the perturbed ones on a rerun. Without it they are made "
+                   "in a scratch store in the temp folder (TMPDIR) and removed, and STORE is only read.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations, smoke, as_json):
-    """Regenerate the layout of the paper's Table 1, 3, 4 or 5 on STORE, creating the seeded
-    perturbed views, baselines and refined predictions it needs.
+@click.option("--quiet", is_flag=True, help="No progress bar and no progress sentences (the table still prints).")
+def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations, smoke, keep_views, as_json,
+               quiet):
+    """Regenerate the layout of the paper's Table 1, 3, 4 or 5 on STORE: the seeded perturbed
+    views, baselines and refined predictions it needs are made in a scratch store (a copy of
+    the split's clean arrays, removed at the end; STORE may be an fsspec URL) unless
+    --keep-views writes them into STORE.
 
     \b
     Example:
@@ -756,8 +830,10 @@ def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations
     from pipelines.report import report
 
     res = report(store, table=int(table), checkpoints=list(checkpoints), split=split, seed=seed,
-                 frames_sample=frames_sample, post_opt_iterations=iterations, smoke=smoke,
-                 log=lambda m: click.echo(m, err=True))
+                 frames_sample=frames_sample, post_opt_iterations=iterations, smoke=smoke, keep_views=keep_views,
+                 show_progress=False if quiet else None,
+                 # sys.stderr at call time: rich's bar replaces it while it runs, so a sentence prints above the bar
+                 log=(lambda *a, **k: None) if quiet else (lambda m: click.echo(m, file=sys.stderr)))
     if as_json:
         click.echo(json.dumps([{"title": t["title"], "rows": {t["labels"].get(v, v): m for v, m in
                                                                t["result"]["views"].items()}} for t in res["tasks"]],
@@ -770,11 +846,15 @@ def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations
 
 
 @cli.command("show")
+@renamed("--views", "--view")
 @click.argument("store", type=click.Path())
 @click.option("--split", default="test", show_default=True)
-@click.option("--sequence", required=True, help="A sequences/name of the split, e.g. s1/mug_drink_1.")
-@click.option("--views", default="clean", show_default=True,
-              help="Comma-separated views, e.g. clean,perturbed/balanced,predictions/hst.")
+@click.option("--sequence", required=True,
+              help="A sequences/name of the split, e.g. s1/mug_drink_1 (hoi inspect STORE --sequences lists them).")
+@click.option("--hand", default=None, type=click.Choice(["right", "left"]),
+              help="The sequence's hand (default: its only one; a sequence with both hands in the split needs it).")
+@click.option("--view", "views", multiple=True, default=("clean",), show_default=True,
+              help="A view to show (repeatable, or comma-separated: clean,perturbed/balanced,predictions/hst).")
 @click.option("--out", required=True, type=click.Path(),
               help="FILE.html: an offline interactive page; FILE.png: a grid of chosen frames x views; "
                    "FILE.gif: an animation (offscreen renders, no display needed). An existing file is replaced "
@@ -783,20 +863,21 @@ def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations
 @click.option("--width", default=480, show_default=True, type=click.IntRange(64, 4096), help="PNG/GIF cell width.")
 @click.option("--height", default=360, show_default=True, type=click.IntRange(64, 4096), help="PNG/GIF cell height.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing --out file that is not of its format.")
-def show_cmd(store, split, sequence, views, out, frames, width, height, overwrite):
+def show_cmd(store, split, sequence, hand, views, out, frames, width, height, overwrite):
     """Look at a sequence: the object and the hand of each view, side by side, contacts
     (within 2 mm) in red, per-frame MPJPE against the clean view.
 
     \b
     Example:
-      hoi show data/grab.zarr --sequence s1/mug_drink_1 --views clean,perturbed/balanced --out mug.html
-      hoi show data/grab.zarr --sequence s1/mug_drink_1 --views clean,perturbed/balanced --out mug.png --frames 0,10,20
+      hoi show data/grab.zarr --sequence s1/mug_drink_1 --view clean --view perturbed/balanced --out mug.html
+      hoi show data/grab.zarr --sequence s1/mug_drink_1 --view clean,perturbed/balanced --out mug.png --frames 0,10,20
     """
-    view_list = [v.strip() for v in views.split(",") if v.strip()]
+    view_list = _view_list(views)
     if out.endswith(".html"):
         from pipelines.viewer import build_html
 
-        res = build_html(store, split=split, sequence=sequence, views=view_list, out=out, overwrite=overwrite)
+        res = build_html(store, split=split, sequence=sequence, hand=hand, views=view_list, out=out,
+                         overwrite=overwrite)
         click.echo(f"wrote {res['path']} ({res['bytes'] / 1e6:.1f} MB, {res['frames']} frames, views: "
                    f"{', '.join(res['views'])}); open it in any browser, offline")
         return
@@ -808,7 +889,7 @@ def show_cmd(store, split, sequence, views, out, frames, width, height, overwrit
         picked = [int(x) for x in frames.split(",")] if frames else None
     except ValueError:
         raise click.BadParameter(f"{frames!r}: comma-separated integers", param_hint="--frames") from None
-    res = show_sequence(store, split=split, sequence=sequence, views=view_list, out=out, frames=picked,
+    res = show_sequence(store, split=split, sequence=sequence, hand=hand, views=view_list, out=out, frames=picked,
                         width=width, height=height, overwrite=overwrite)
     click.echo(f"wrote {res['path']} ({res['bytes'] / 1e3:.0f} KB, {res['width']}x{res['height']}, "
                f"{res['image_frames']} image frame(s))")
@@ -843,11 +924,26 @@ def plot_cmd(run, eval_json, out, overwrite):
 
 @cli.command("inspect")
 @click.argument("store", type=click.Path())
-@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-def inspect_cmd(store, as_json):
-    """Describe STORE: splits, frames, clips, windows, objects, views, sizes, parameters."""
-    from pipelines.inspect import format_inspect, inspect_store
+@click.option("--sequences", "sequences", is_flag=True,
+              help="List each split's sequence-hands instead: name, hand, frames, clips, subject, object, intent "
+                   "(the names hoi show --sequence takes).")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON (with --sequences: a list, one object per "
+                                                      "sequence-hand, with its split).")
+def inspect_cmd(store, sequences, as_json):
+    """Describe STORE: splits, frames, clips, windows, objects, views (what made each), sizes,
+    parameters; with --sequences, the sequence-hands of every split.
 
+    \b
+    Example:
+      hoi inspect data/grab.zarr
+      hoi inspect data/grab.zarr --sequences
+    """
+    from pipelines.inspect import format_inspect, format_sequences, inspect_store, list_sequences
+
+    if sequences:
+        rows = list_sequences(store)
+        click.echo(json.dumps(rows, indent=2) if as_json else format_sequences(rows))
+        return
     info = inspect_store(store)
     click.echo(json.dumps(info, indent=2, default=str) if as_json else format_inspect(info))
 
@@ -871,6 +967,49 @@ def validate_cmd(store, sample, seed):
             click.echo(f"invalid: {p}", err=True)
         raise SystemExit(1)
     click.echo(f"{store}: valid (schema 1)")
+
+
+@cli.command("export")
+@click.argument("store", type=click.Path())
+@click.option("--split", default="test", show_default=True)
+@click.option("--sequence", required=True, help="A sequences/name of the split, e.g. s1/mug_drink_1.")
+@click.option("--hand", default=None, type=click.Choice(["left", "right"]),
+              help="The hand, when the sequence has both in the split.")
+@click.option("--view", default="clean", show_default=True,
+              help="Whose hand vertices: clean, perturbed/<name> or predictions/<name>.")
+@click.option("--world", is_flag=True, help="Left hands un-mirrored back to the source's frame "
+                                            "(default: the store's right-hand convention).")
+@click.option("--format", "fmt", default="ply", show_default=True, type=click.Choice(["ply", "obj"]),
+              help="Mesh file format (PLY: binary).")
+@click.option("--out", required=True, type=click.Path(),
+              help="Folder to write (new, empty, or a previous hoi export with --overwrite; never a link).")
+@click.option("--frames", default=None, help="Comma-separated frame indices within the sequence (0-based; default all).")
+@click.option("--overwrite", is_flag=True, help="Replace a previous hoi export in --out (other files are kept).")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def export_cmd(store, split, sequence, hand, view, world, fmt, out, frames, overwrite, quiet):
+    """Write one sequence as per-frame meshes for MeshLab, Blender or any mesh tool:
+    OUT/hand_NNNNN.<fmt> (MANO, 778 vertices) and OUT/object_NNNNN.<fmt> (the posed object),
+    metres, NNNNN the frame index within the sequence; OUT/export.json records the store,
+    the options and the source frame of each file.
+
+    \b
+    Example:
+      hoi export data/grab.zarr --sequence s1/mug_drink_1 --format ply --out mug-meshes
+      hoi export data/grab.zarr --sequence s1/mug_drink_1 --view perturbed/balanced --format obj --out mug-obj --frames 0,10,20
+    Then open mug-meshes/hand_00000.ply and object_00000.ply in MeshLab (File > Import Mesh)
+    or Blender (File > Import > Stanford PLY / Wavefront OBJ).
+    """
+    from pipelines.export import export_sequence
+
+    try:
+        picked = [int(x) for x in frames.split(",")] if frames else None
+    except ValueError:
+        raise click.BadParameter(f"{frames!r}: comma-separated integers", param_hint="--frames") from None
+    res = export_sequence(store, split=split, sequence=sequence, hand=hand, view=view, world=world, fmt=fmt,
+                          out=out, frames=picked, overwrite=overwrite, show_progress=False if quiet else None)
+    where = ", world frame" if world else ""
+    click.echo(f"wrote {res['frame_count']} frames of {res['sequence']} ({res['hand']} hand, view {res['view']}"
+               f"{where}) as {res['format']} to {res['path']}")
 
 
 def main(argv: list[str] | None = None) -> None:

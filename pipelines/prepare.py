@@ -71,7 +71,7 @@ class PrepareParams:
         object.__setattr__(self, "max_distance", check_number(self.max_distance, "--max-distance", lo=0,
                                                               lo_open=True))
         if self.splits:
-            check_splits(self.splits, "--splits")
+            check_splits(self.splits, "--split-file")
 
     def protocol(self) -> ProtocolParams:
         return ProtocolParams(step=self.step, max_distance=self.max_distance, window=self.window, stride=self.stride)
@@ -94,7 +94,7 @@ RESERVED_SPLIT_NAMES = ("objects",)
 
 
 def load_splits(path: str | os.PathLike | None, what: str = "object") -> dict[str, list[str]]:
-    """Read a ``--splits`` JSON file (split -> ``what`` names: objects for GRAB, sequences for
+    """Read a ``--split-file`` JSON file (split -> ``what`` names: objects for GRAB, sequences for
     HO3D); None -> the default split.
 
     Refused with a one-line :class:`InputError` naming the file and the split: ``{}``, a split
@@ -124,7 +124,7 @@ def load_splits(path: str | os.PathLike | None, what: str = "object") -> dict[st
         raise InputError(path, None, f"expected a JSON object mapping split name -> list of {what} names")
     if not data:
         raise InputError(path, None, f"no splits (an empty object); list {what} names per split, or leave "
-                                     "--splits out for the default split")
+                                     "--split-file out for the default split")
     check_splits(data, path, what)
     return {k: list(v) for k, v in data.items()}
 
@@ -155,7 +155,7 @@ def check_splits(data: dict, source: str | os.PathLike = "splits", what: str = "
 
 
 def check_split_coverage(splits: dict[str, list[str]], found, what: str = "object", log=print) -> None:
-    """``--splits`` against the names the source holds: a split none of whose names is there
+    """``--split-file`` against the names the source holds: a split none of whose names is there
     would be empty, a one-line :class:`InputError`; names that are not there are one warning
     line per split (a split file shared by several roots or ``--subjects`` may list more)."""
     found = set(found)
@@ -163,10 +163,10 @@ def check_split_coverage(splits: dict[str, list[str]], found, what: str = "objec
         unknown = [n for n in names if n not in found]
         if len(unknown) == len(names):
             have = ", ".join(sorted(found)[:12]) + (", ..." if len(found) > 12 else "")
-            raise InputError("--splits", split, f"names no {what} of this source ({', '.join(unknown[:6])}"
+            raise InputError("--split-file", split, f"names no {what} of this source ({', '.join(unknown[:6])}"
                                                 f"{', ...' if len(unknown) > 6 else ''}); {what}s here: {have}")
         if unknown:
-            log(f"warning: --splits: split {split!r}: {len(unknown)} {what}(s) not in this source, ignored: "
+            log(f"warning: --split-file: split {split!r}: {len(unknown)} {what}(s) not in this source, ignored: "
                 f"{', '.join(unknown[:6])}{', ...' if len(unknown) > 6 else ''}")
 
 
@@ -423,7 +423,7 @@ def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os
         first_file.setdefault(obj, f)
     check_split_coverage(params.splits, {f.name.split("_", 1)[0] for f in files}, "object", log)
     if not items:
-        raise InputError(params.splits and "--splits" or groot.grab_dir, None, "no sequence belongs to any split")
+        raise InputError(params.splits and "--split-file" or groot.grab_dir, None, "no sequence belongs to any split")
 
     def mesh(obj: str):
         rel = f"tools/object_meshes/contact_meshes/{obj}.ply"
@@ -679,7 +679,7 @@ HO3D_DEFAULT_SPLITS = {"test": ("SM", "MC", "ShSu"), "val": ("SB", "GSF")}
 
 
 def ho3d_split_of(seq: str, splits: dict[str, list[str]]) -> str | None:
-    """Split of an HO3D sequence: ``--splits`` lists sequence names; default by name prefix."""
+    """Split of an HO3D sequence: ``--split-file`` lists sequence names; default by name prefix."""
     if splits:
         for split, names in splits.items():
             if seq in names:
@@ -797,7 +797,7 @@ def prepare_ho3d(root: str | os.PathLike, mano: str | os.PathLike, models: str |
     if params.hands != "right":
         raise InputError(root, "--hands", "HO3D has right hands only")
     if "evaluation" in params.splits:
-        raise InputError("--splits", "evaluation", "the name is reserved for HO3D's evaluation set, which has no "
+        raise InputError("--split-file", "evaluation", "the name is reserved for HO3D's evaluation set, which has no "
                          "hand ground truth (prepare it with --include-evaluation); name the GT splits otherwise")
     hroot = find_ho3d_root(root)
     log(f"HO3D root: {hroot}")

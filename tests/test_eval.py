@@ -33,8 +33,8 @@ def estore(store, tmp_path_factory):
 
 
 def test_eval_json_and_sanity(estore):
-    r = CliRunner().invoke(cli, ["eval", str(estore), "--pred", "clean", "--pred", "perturbed/translation",
-                                 "--pred", "predictions/gaussian", "--json", "--quiet"])
+    r = CliRunner().invoke(cli, ["eval", str(estore), "--view", "clean", "--view", "perturbed/translation",
+                                 "--view", "predictions/gaussian", "--json", "--quiet"])
     assert r.exit_code == 0, r.output
     res = json.loads(r.output)["views"]
     keys = {"mpjpe_mm", "mpvpe_mm", "iv_cm3", "ciou_pct", "pd_mm", "accel_mm", "frames"}
@@ -97,7 +97,7 @@ def test_object_frame_baseline_smooths_in_the_objects_frame(estore):
 
 
 def test_eval_unknown_view_is_one_line(estore):
-    r = CliRunner().invoke(cli, ["eval", str(estore), "--pred", "perturbed/nope"])
+    r = CliRunner().invoke(cli, ["eval", str(estore), "--view", "perturbed/nope"])
     assert r.exit_code != 0 and "perturbed/nope" in r.output and "Traceback" not in r.output
     assert len(r.output.strip().splitlines()) == 1
 

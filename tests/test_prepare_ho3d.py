@@ -108,7 +108,7 @@ def test_perturb_train_eval_run_unchanged(ho3d, tmp_path):
     runner = CliRunner()
     r = runner.invoke(cli, ["perturb", str(out), "--mode", "balanced", "--workers", "0", "--quiet"])
     assert r.exit_code == 0, r.output
-    r = runner.invoke(cli, ["eval", str(out), "--split", "test", "--pred", "perturbed/balanced", "--json", "--quiet"])
+    r = runner.invoke(cli, ["eval", str(out), "--split", "test", "--view", "perturbed/balanced", "--json", "--quiet"])
     assert r.exit_code == 0, r.output
     assert zarr.open_group(str(out), mode="r")["train/windows/start"].shape[0] > 0
     r = runner.invoke(cli, ["train", str(out), "--out", str(tmp_path / "run"), "--preset", "tiny", "--steps", "2",

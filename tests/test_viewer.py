@@ -82,7 +82,7 @@ def page(store, tmp_path_factory):
     assert r.exit_code == 0, r.output
     name = str(zarr.open_group(str(s), mode="r")["test/sequences/name"][0])
     out = d / "seq.html"
-    r = runner.invoke(cli, ["show", str(s), "--split", "test", "--sequence", name, "--views",
+    r = runner.invoke(cli, ["show", str(s), "--split", "test", "--sequence", name, "--view",
                             "clean,predictions/gaussian", "--out", str(out)])
     assert r.exit_code == 0, r.output
     return out

@@ -233,5 +233,5 @@ def test_ctrl_c_line_names_resume_only_where_there_is_one():
     ctx = click.Context(cli)
     assert _interrupted(ctx, ["prepare", "grab", "ROOT", "--out", "S"]) == INTERRUPTED
     assert _interrupted(ctx, ["perturb", "S", "--mode", "balanced"]) == INTERRUPTED
-    assert _interrupted(ctx, ["eval", "S", "--pred", "perturbed/balanced"]) == "interrupted"
+    assert _interrupted(ctx, ["eval", "S", "--view", "perturbed/balanced"]) == "interrupted"
     assert _interrupted(ctx, ["nonsense"]) == "interrupted"

@@ -327,7 +327,7 @@ VIEW_CASES = [
                                                   "--quiet"], "--name '../x'"),
     ("name-empty-perturb", "perturb --name '' (empty)", ["perturb", "{s}", "--mode", "pose", "--name", "",
                                                          "--workers", "0", "--quiet"], "--name ''"),
-    ("view-dotdot-eval", "eval --pred predictions/../../x", ["eval", "{s}", "--pred", "predictions/../../x",
+    ("view-dotdot-eval", "eval --view predictions/../../x", ["eval", "{s}", "--view", "predictions/../../x",
                                                              "--quiet"], "view 'predictions/../../x': name '../../x'"),
     ("view-dotdot-features", "features --view perturbed/../balanced",
      ["features", "{s}", "--view", "perturbed/../balanced", "--quiet"], "view 'perturbed/../balanced'"),

@@ -4,7 +4,7 @@
   ``hoi refine`` and ``hoi eval`` refuse with one line naming the array, the chunk and its
   frames, and no output view is marked complete;
 * Savitzky-Golay parameters that would return the input unchanged;
-* ``--splits`` files with a split named like a store group, ``{}``, an object in two splits,
+* ``--split-file`` files with a split named like a store group, ``{}``, an object in two splits,
   a split naming only objects the root does not have;
 * non-finite or out-of-range float options (CLI and Python API), and NaN in attrs;
 * source coordinates beyond float32 or absurd for a hand, under the default dask settings
@@ -80,7 +80,7 @@ def _commands(store: Path, ckpt: Path) -> dict[str, list[str]]:
         "baseline": ["baseline", str(store), "--view", VIEW, "--method", "gaussian", "--name", "g", "--quiet"],
         "refine": ["refine", str(store), "--checkpoint", str(ckpt), "--view", VIEW, "--split", "test", "--name",
                    "r", "--no-post-opt", "--quiet"],
-        "eval": ["eval", str(store), "--split", "test", "--pred", VIEW, "--frames-sample", "4", "--quiet"],
+        "eval": ["eval", str(store), "--split", "test", "--view", VIEW, "--frames-sample", "4", "--quiet"],
     }
 
 
@@ -149,7 +149,7 @@ def test_savgol_clip_shorter_than_window():
         smooth_clip(x, "savgol", window=9, polyorder=6)  # a 7-frame window and order 6: the input itself
 
 
-# --------------------------------------------------------------------------- --splits
+# --------------------------------------------------------------------------- --split-file
 
 
 SPLITS = [
@@ -168,14 +168,14 @@ def test_bad_splits_file(ref_grab, tmp_path, case, splits, field, words):
     f.write_text(json.dumps(splits))
     out = tmp_path / "out.zarr"
     argv = ["prepare", "grab", str(ref_grab.grab_root), "--mano", str(ref_grab.grab_root / "mano"), "--out",
-            str(out), "--splits", str(f), "--quiet"]  # default workers: refused before the cluster starts
+            str(out), "--split-file", str(f), "--quiet"]  # default workers: refused before the cluster starts
     line = _refused(CliRunner().invoke(cli, argv))
-    where = "--splits" if case == "only-unknown" else str(f)
+    where = "--split-file" if case == "only-unknown" else str(f)
     head = f"error: {where}: {field}: " if field else f"error: {where}: "
     assert line.startswith(head), line
     assert words in line, line
     assert not out.exists()
-    _guard(f"splits-{case}", f"--splits {json.dumps(splits)}", "hoi prepare grab ... --splits FILE",
+    _guard(f"splits-{case}", f"--split-file {json.dumps(splits)}", "hoi prepare grab ... --split-file FILE",
            line[len("error: "):].replace(str(f), "<tmp>/splits.json"), "no store written")
 
 
@@ -194,7 +194,7 @@ def test_split_naming_some_unknown_objects_warns_once():
     said = []
     check_split_coverage({"test": ["mug", "teapot"], "train": ["apple"]}, {"mug", "apple", "camera"}, "object",
                          said.append)
-    assert said == ["warning: --splits: split 'test': 1 object(s) not in this source, ignored: teapot"]
+    assert said == ["warning: --split-file: split 'test': 1 object(s) not in this source, ignored: teapot"]
 
 
 # --------------------------------------------------------------------------- numeric options
