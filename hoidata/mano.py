@@ -358,6 +358,27 @@ class ManoLayer:
         return verts, joints
 
 
+def joints_from_verts(verts, regressor):
+    """The 21 joints of hands given as vertices: ``(..., 778, 3) -> (..., 21, 3)``, same units.
+
+    MANO's 16 joints regressed from the given vertices (``regressor`` ``(16, 778)``, the
+    model's ``J_regressor``, e.g. :attr:`hoidata.reader.Store.joint_regressor`), then the tip
+    vertices :data:`TIP_VERTEX_IDS` (thumb, index, middle, ring, pinky), in the order of
+    :class:`ManoLayer`'s joints. For hands known only as vertices (a network's output, a
+    tracker's); the layer's own joints are kinematic (regressed at rest, then posed), equal
+    to these at zero pose. ``verts`` is a numpy array (result in ``einsum``'s dtype of the
+    two) or a torch tensor (the regressor moved to its dtype and device; differentiable).
+    """
+    tips = list(TIP_VERTEX_IDS)
+    if type(verts).__module__.split(".")[0] == "torch":
+        import torch
+
+        j = torch.einsum("jv,...vc->...jc", torch.as_tensor(regressor).to(verts), verts)
+        return torch.cat([j, verts[..., tips, :]], dim=-2)
+    v = np.asarray(verts)
+    return np.concatenate([np.einsum("jv,...vc->...jc", regressor, v), v[..., tips, :]], axis=-2)
+
+
 def wrist_centre(verts: np.ndarray) -> np.ndarray:
     """Mean of the wrist-ring vertices: ``(..., 778, 3) -> (..., 3)``, same units."""
     return np.asarray(verts)[..., list(WRIST_RING_IDS), :].mean(axis=-2)
@@ -387,13 +408,3 @@ def resolve_mano(group, mano: str | os.PathLike | None, store_path: str) -> dict
             raise InputError(model.path, "sha256", f"differs from the model the store was prepared with ({sha[:12]}...)")
         out[side] = model.path
     return out
-
-
-def store_joint_regressor(group, mano: str | os.PathLike | None, store_path: str) -> np.ndarray:
-    """(16, 778) dense float32 joint regressor of the store's right-hand MANO model.
-
-    The same for both sides (the left model is the mirror of the right, vertex for vertex).
-    """
-    paths = resolve_mano(group, mano, store_path)
-    model = load_mano(paths.get("right") or next(iter(paths.values())), "right")
-    return np.asarray(model.arrays["J_regressor"].todense(), dtype=np.float32)

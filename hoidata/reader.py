@@ -192,8 +192,12 @@ class Store:
 
     @cached_property
     def joint_regressor(self) -> np.ndarray:
-        """``(16, 778) float32`` MANO joint regressor (the same for both sides)."""
-        return np.asarray(self.mano_model("right").arrays["J_regressor"].todense(), dtype=np.float32)
+        """``(16, 778) float32`` MANO joint regressor (the same for both sides: the right model's,
+        or the left one's in a store prepared with left hands only).
+        :func:`hoidata.mano.joints_from_verts` gives the 21 joints of hand vertices with it."""
+        paths = self.mano_paths
+        side = "right" if "right" in paths or not paths else next(iter(paths))
+        return np.asarray(self.mano_model(side).arrays["J_regressor"].todense(), dtype=np.float32)
 
     def mano_layer(self, side: str = "right", *, use_pca: bool = True, num_pca_comps: int = 24,
                    flat_hand_mean: bool = True):

@@ -1,7 +1,12 @@
 """A thin trainer for HST-Net (or any registered model): a config dataclass and a plain loop.
 
     hoi train STORE --view perturbed/balanced --out runs/hst --preset tiny --steps 200
+    python -m hstnet.train STORE --view perturbed/balanced --out runs/hst --preset tiny --steps 200
     torchrun --nproc_per_node 2 -m hstnet.train STORE --view perturbed/balanced --out runs/hst
+
+``python -m hstnet.train`` takes the options of ``hoi train`` (its parser is built from
+:class:`TrainConfig`'s fields, :func:`build_parser`); a bad option or a
+:class:`hoidata.errors.HoiError` is one ``error: ...`` line on stderr, as with ``hoi``.
 
 Writes ``RUN/config.json`` (everything that made the run: options, model config, store
 and MANO hashes), ``RUN/log.jsonl`` (one JSON object per logged step: step, loss, lr,
@@ -14,52 +19,95 @@ network's normalised units (see :class:`hstnet.model.HSTNet`).
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from hoidata import checks as B
+from hoidata import open_store
 from hoidata import store as st
 from hoidata.errors import HoiError, StoreError
-from hoidata.torchdata import ChunkAwareSampler, WindowDataset
+from hoidata.features import ANCHORS
+from hoidata.mano import joints_from_verts
+from hoidata.torchdata import ChunkAwareSampler
 
 from .checkpoint import load_checkpoint
 from .model import run_model
 from .registry import build_model
 
 
+def _int_in(lo: int, hi: int | None = None):
+    """argparse type: an integer in ``[lo, hi]``."""
+    def integer(text: str) -> int:
+        try:
+            x = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a valid integer") from None
+        if x < lo or (hi is not None and x > hi):
+            raise argparse.ArgumentTypeError(f"{x} is not in the range {B.describe_range(lo, hi)}")
+        return x
+    return integer
+
+
+def _float_in(lo: float, hi: float, lo_open: bool = False):
+    """argparse type: a finite float in the range (NaN and infinities refused, as ``hoi``'s options)."""
+    def number(text: str) -> float:
+        try:
+            x = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not math.isfinite(x):
+            raise argparse.ArgumentTypeError(f"{text!r} is not a finite number (NaN and infinities are refused)")
+        if x < lo or (lo_open and x == lo) or x > hi:
+            raise argparse.ArgumentTypeError(f"{x:g} is not in the range {B.describe_range(lo, hi, lo_open)}")
+        return x
+    return number
+
+
+def _option(default, help: str, **arg):
+    """A :class:`TrainConfig` field that is also an option of ``python -m hstnet.train``
+    (``--name-with-dashes``, or ``flags``; the rest goes to ``add_argument``)."""
+    return field(default=default, metadata={"help": help, **arg})
+
+
 @dataclass
 class TrainConfig:
-    """Every option of a training run (saved as RUN/config.json)."""
+    """Every option of a training run (saved as RUN/config.json). The fields with a ``help``
+    are the command-line options (:func:`build_parser`); ``workers`` is ``--loader-workers``."""
 
     store: str
-    view: str = "perturbed/balanced"
-    out: str = "runs/hstnet"
-    model: str = "hstnet"
-    preset: str = "paper"
+    view: str = _option("perturbed/balanced", "Input view to refine (the paper trains on balanced).")
+    out: str = _option("runs/hstnet", "Run folder: config.json, log.jsonl, last.pt, best.pt.", required=True)
+    model: str = _option("hstnet", "A registered model (built-in: hstnet; plugins via the hoi.models entry points).")
+    preset: str = _option("paper", "paper: the paper's sizes; small: a CPU-hour model; tiny: CPU smoke runs and "
+                          "tests.", choices=["paper", "small", "tiny"])
     model_overrides: dict = field(default_factory=dict)
-    anchor: str = "closest-vertex"
-    steps: int | None = None
-    epochs: int | None = None
-    batch_size: int = 32
-    lr: float = 3e-4
-    weight_decay: float = 1e-6
-    device: str = "auto"
-    amp: bool = False
-    workers: int = 0
-    seed: int = 0
-    log_every: int = 10
-    val_every: int = 200
+    anchor: str = _option("closest-vertex", "Tab. 3: which features array of the view to read.",
+                          choices=list(ANCHORS))
+    steps: int | None = _option(None, "Optimiser steps (default: --epochs).", type=_int_in(1))
+    epochs: int | None = _option(None, "Epochs when --steps is not given (default 1).", type=_int_in(1))
+    batch_size: int = _option(32, "Windows per optimiser step.", type=_int_in(1))
+    lr: float = _option(3e-4, "Adam learning rate.", type=_float_in(0, B.LR_MAX, lo_open=True))
+    weight_decay: float = _option(1e-6, "Adam weight decay.", type=_float_in(0, B.WEIGHT_DECAY_MAX))
+    device: str = _option("auto", "Device to train on.", choices=["auto", "cpu", "cuda"])
+    amp: bool = _option(False, "Mixed precision (bfloat16 on CPU, float16 on CUDA).", action="store_true")
+    workers: int = _option(0, "torch DataLoader worker processes (0: load in this process).", type=_int_in(0, 64),
+                           flags=["--loader-workers"])
+    seed: int = _option(0, "Seed of the weights, the window order and the loader.", type=int)
+    log_every: int = _option(10, "Steps between log lines.", type=_int_in(1))
+    val_every: int = _option(200, "Steps between validations and checkpoints.", type=_int_in(1))
     val_windows: int | None = 256
     grad_clip: float | None = 1.0
-    train_split: str = "train"
-    val_split: str = "val"
+    train_split: str = _option("train", "Split whose windows train the model.")
+    val_split: str = _option("val", "Split that validates (skipped when the store lacks it or its view).")
 
     def __post_init__(self):
         # NaN passes every `> 0` test and would train to NaN weights and NaN in config.json
@@ -79,27 +127,12 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def joint_regressor(store_path: str, mano: str | None = None) -> torch.Tensor:
-    """(16, 778) dense MANO joint regressor of the store's model (for validation MPJPE)."""
-    from hoidata.mano import store_joint_regressor
-
-    return torch.from_numpy(store_joint_regressor(st.open_group(store_path), mano, store_path))
-
-
-def joints_from_verts(verts: torch.Tensor, regressor: torch.Tensor) -> torch.Tensor:
-    """(..., 778, 3) -> (..., 21, 3): regressed MANO joints, then the 5 tip vertices."""
-    from hoidata.mano import TIP_VERTEX_IDS
-
-    j = torch.einsum("jv,...vc->...jc", regressor.to(verts), verts)
-    return torch.cat([j, verts[..., list(TIP_VERTEX_IDS), :]], dim=-2)
-
-
-def mean_template(store_path: str, split: str) -> np.ndarray:
-    """The mean MANO template of a split's sequences (778, 3), metres: the rest hand for grouping."""
-    g = st.open_group(store_path)
-    t = g[split]["sequences/v_template"][:]
+def mean_template(split) -> np.ndarray:
+    """``(778, 3) float64``, metres: the mean MANO template of a :class:`hoidata.reader.Split`'s
+    sequences (``sequences/v_template``), the rest hand the model groups vertices on."""
+    t = np.asarray(split["sequences/v_template"][...])
     if not len(t):
-        raise StoreError(f"{store_path}: split {split!r} has no sequences")
+        raise StoreError(f"{split.store.path}: split {split.name!r} has no sequences")
     return t.astype(np.float64).mean(axis=0)
 
 
@@ -188,24 +221,26 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, sh
             tmp.unlink(missing_ok=True)
 
     torch.manual_seed(cfg.seed + rank)
-    train_ds = WindowDataset(cfg.store, cfg.train_split, cfg.view, cfg.anchor)
+    store = open_store(cfg.store)
+    tsplit = store[cfg.train_split]
+    train_ds = tsplit.windows(cfg.view, cfg.anchor)
     if not len(train_ds):
         raise StoreError(f"{cfg.store}: split {cfg.train_split!r} has no windows")
     val_ds = None
-    g = st.open_group(cfg.store)
-    if (cfg.val_split in g and g[cfg.val_split]["windows/start"].shape[0]
-            and (st.view_path(cfg.view) == "" or cfg.view in g[cfg.val_split])):
-        val_ds = WindowDataset(cfg.store, cfg.val_split, cfg.view, cfg.anchor)
-        if cfg.val_windows:
-            val_ds.starts = val_ds.starts[:cfg.val_windows]
-    template = torch.tensor(mean_template(cfg.store, cfg.train_split), dtype=torch.float32)
+    if cfg.val_split in store:
+        vsplit = store[cfg.val_split]
+        if len(vsplit["windows/start"]) and (st.view_path(cfg.view) == "" or cfg.view in vsplit.views):
+            val_ds = vsplit.windows(cfg.view, cfg.anchor)
+            if cfg.val_windows:
+                val_ds.starts = val_ds.starts[:cfg.val_windows]
+    template = torch.tensor(mean_template(tsplit), dtype=torch.float32)
     overrides = dict(cfg.model_overrides)
     overrides.setdefault("feature_dim", train_ds.feature_dim)
     overrides.setdefault("window", train_ds.length)
     model, model_config = build_model(cfg.model, {"preset": cfg.preset, **overrides}, template)
     model.to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    regressor = joint_regressor(cfg.store)
+    regressor = torch.from_numpy(tsplit.joint_regressor())  # validation MPJPE: joints of the predicted vertices
 
     sampler = ChunkAwareSampler(train_ds, shuffle=True, seed=cfg.seed, num_replicas=world, rank=rank)
     batches_per_epoch = max(1, len(sampler) // cfg.batch_size)
@@ -226,7 +261,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, sh
 
         net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
 
-    store_attrs = st.hoi_attrs(g)
+    store_attrs = store.attrs
     run_info = {"train": asdict(cfg), "model_name": cfg.model, "model_config": model_config,
                 "store_params_hash": store_attrs.get("params_hash"), "mano": store_attrs.get("mano"),
                 "world_size": world, "parameters": sum(p.numel() for p in model.parameters()),
@@ -347,11 +382,137 @@ def _truncate_log(path: Path, step: int) -> None:
     path.write_text("".join(ln + "\n" for ln in keep))
 
 
-def main(argv: list[str] | None = None) -> None:
-    """``python -m hstnet.train`` / torchrun entry: the same options as ``hoi train``."""
-    from cli import cli
+#: The options of ``hoi train`` that are not :class:`TrainConfig` fields: (flags, add_argument keywords).
+_RUN_OPTIONS = (
+    (("--config",), dict(dest="config_file", default=None, metavar="FILE",
+                         help='JSON file of model config overrides (e.g. {"spatial": "pointnet"}).')),
+    (("--spatial",), dict(default=None, choices=["hierarchical", "pointnet"], help="Tab. 4 ablation.")),
+    (("--temporal",), dict(default=None, choices=["long-short", "short-long", "long-only"], help="Tab. 4 ablation.")),
+    (("--resume",), dict(action="store_true", help="Continue RUN/last.pt (optimiser, step, epoch position, RNG).")),
+    (("--overwrite",), dict(action="store_true", help="Replace the previous hoi run in RUN (its config.json, "
+                                                       "log.jsonl, last.pt, best.pt); a folder hoi did not write "
+                                                       "is refused even so.")),
+    (("--quiet",), dict(action="store_true", help="No progress display.")),
+    (("--debug",), dict(action="store_true", help="Show full tracebacks instead of one-line errors.")),
+)
 
-    cli.main(args=["train"] + list(sys.argv[1:] if argv is None else argv), prog_name="hstnet.train")
+#: Old option names still taken, hidden, as in ``hoi train``: old -> new (a warning names the new one).
+RENAMED = {"--workers": "--loader-workers"}
+
+PROG = "python -m hstnet.train"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with ``hoi``'s one-line usage errors (exit 2) instead of the usage block."""
+
+    def error(self, message: str):
+        msg = " ".join(message.split())
+        sys.stderr.write(f"error: {self.prog}: {msg} (see '{self.prog} --help')\n")
+        sys.exit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``python -m hstnet.train``: STORE, one option per :class:`TrainConfig`
+    field with a ``help`` (defaults from the dataclass), then ``--config``, ``--spatial``,
+    ``--temporal`` (into ``model_overrides``), ``--resume``, ``--overwrite``, ``--quiet``,
+    ``--debug``: the options of ``hoi train``."""
+    ap = _Parser(prog=PROG, allow_abbrev=False,
+                 description="Train a refiner on STORE: windows of VIEW (input) against the clean view (target).")
+    ap.add_argument("store", metavar="STORE", help="A hoi store (docs/store.md).")
+    for f in fields(TrainConfig):
+        if "help" not in f.metadata:
+            continue
+        arg = dict(f.metadata)
+        flags = arg.pop("flags", ["--" + f.name.replace("_", "-")])
+        shown = "" if f.default is None or f.default is False or "required" in arg else f" (default: {f.default})"
+        arg["help"] = arg["help"] + shown
+        ap.add_argument(*flags, dest=f.name, default=f.default, **arg)
+    for flags, arg in _RUN_OPTIONS:
+        ap.add_argument(*flags, **arg)
+    actions = {flag: a for a in ap._actions for flag in a.option_strings}
+    for old, new in RENAMED.items():
+        ap.add_argument(old, dest=_was(old), default=None, type=actions[new].type, help=argparse.SUPPRESS)
+        actions[new].help += f" (was {old})"
+    return ap
+
+
+def _was(old: str) -> str:
+    return "_was_" + old.lstrip("-").replace("-", "_")
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    """``argv`` parsed by :func:`build_parser`; an old option name (:data:`RENAMED`) is taken as
+    the new one with a one-line warning on stderr, both at once is a usage error (as ``hoi``)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    actions = {flag: a for a in parser._actions for flag in a.option_strings}
+    for old, new in RENAMED.items():
+        value = getattr(args, _was(old))
+        delattr(args, _was(old))
+        if value is None:
+            continue
+        if any(a == new or a.startswith(new + "=") for a in argv):
+            parser.error(f"{old} and {new} are one option ({old} is its old name): give {new} only")
+        sys.stderr.write(f"warning: {PROG}: {old} is now {new} (the old name goes in the next release)\n")
+        setattr(args, actions[new].dest, value)
+    if args.resume and args.overwrite:
+        parser.error("--resume and --overwrite exclude each other")
+    return args
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """The :class:`TrainConfig` of parsed options (``--config`` JSON, then ``--spatial`` and
+    ``--temporal``, as model overrides). A ``--config`` that is not a JSON object is a
+    :class:`hoidata.errors.InputError` naming the file."""
+    from hoidata.errors import InputError
+
+    overrides = {}
+    if args.config_file:
+        try:
+            with open(args.config_file) as fh:
+                overrides = json.loads(fh.read())
+        except OSError as err:
+            raise InputError(args.config_file, None, f"--config: cannot read ({err.strerror or err})") from None
+        except ValueError as err:
+            raise InputError(args.config_file, None, f"--config: not JSON ({err})") from None
+        if not isinstance(overrides, dict):
+            raise InputError(args.config_file, None, f"--config: not a JSON object of model config overrides "
+                                                     f"(got {type(overrides).__name__})")
+    if args.spatial:
+        overrides["spatial"] = args.spatial
+    if args.temporal:
+        overrides["temporal"] = args.temporal
+    opts = {f.name: getattr(args, f.name) for f in fields(TrainConfig) if "help" in f.metadata}
+    return TrainConfig(store=args.store, model_overrides=overrides, **opts)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m hstnet.train`` / torchrun entry: the options of ``hoi train`` (argparse, from
+    :class:`TrainConfig`). A :class:`hoidata.errors.HoiError` is one ``error: ...`` line on
+    stderr and exits with its code; Ctrl-C one line, exit 130; ``--debug`` shows tracebacks."""
+    args = parse_args([str(a) for a in (sys.argv[1:] if argv is None else argv)])
+    try:
+        cfg = config_from_args(args)
+        res = train(cfg, resume=args.resume, overwrite=args.overwrite, show_progress=False if args.quiet else None,
+                    log=lambda m: print(m, file=sys.stderr, flush=True))
+    except HoiError as err:
+        if args.debug:
+            raise
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(err.exit_code)
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print("interrupted: rerun with --resume to continue", file=sys.stderr)
+        sys.exit(130)
+    except Exception as err:  # an internal error: one line too, the traceback with --debug
+        if args.debug:
+            raise
+        msg = " ".join(str(err).split()) or type(err).__name__
+        print(f"internal error: {type(err).__name__}: {msg} (rerun with --debug for the traceback)", file=sys.stderr)
+        sys.exit(1)
+    if _dist()[0] == 0:
+        print(f"run {res['out']}: step {res['step']}, best val MPJPE {res['best_val_mpjpe_mm']:.2f} mm")
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from hoidata import __version__
+from hoidata import __version__, open_store
 from hoidata import store as st
 from hoidata.errors import StoreError
 from hoidata.errors import InputError
@@ -50,10 +50,11 @@ def run_baseline(path: str | os.PathLike, *, view: str, method: str, name: str |
     if frame not in FRAMES:
         raise StoreError(f"--frame {frame!r}: one of {', '.join(FRAMES)}")
     p = os.fspath(path)
-    group = st.open_group(p, mode="r+")
-    splits = splits or st.ground_truth_splits(group)
+    group = st.open_group(p, mode="r+")  # the outputs' door; the inputs are read through the Store
+    store = open_store(p)
+    splits = splits or [s for s in store if store[s].ground_truth]
     for s in splits:
-        st.split_group(group, s, p, "hoi baseline writes baselines to compare with the clean hand")
+        store.split(s, "hoi baseline writes baselines to compare with the clean hand")
     name = st.check_view_name(method if name is None else name)  # an empty --name is refused
     out_view = f"predictions/{name}"
     if st.view_path(view) == out_view:
@@ -67,8 +68,8 @@ def run_baseline(path: str | os.PathLike, *, view: str, method: str, name: str |
     # every split's inputs are looked at before any output view is begun (or replaced)
     inputs = {}
     for s in splits:
-        src = st.checked(st.open_view(group[s], view, p), p)
-        csg = st.checked(group[s], p)
+        src = store[s].view(view)
+        csg = store[s].clean
         lengths = csg["clips/length"][:]
         if method == "savgol" and len(lengths) and effective_window(window, int(lengths.min())) - 1 <= polyorder:
             n = int(lengths.min())
@@ -82,7 +83,7 @@ def run_baseline(path: str | os.PathLike, *, view: str, method: str, name: str |
             csg["object/rotation"].verify()
             csg["object/translation"].verify()
         inputs[s] = (src, csg, csg["clips/start"][:], lengths)
-    total = sum(group[s]["hand/verts"].shape[0] for s in splits)
+    total = sum(len(store[s]) for s in splits)
     with progress_bar(f"baseline {method}", total, unit="frames", enabled=show_progress) as advance:
         for s in splits:
             sg = group[s]

@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 
+from hoidata import open_store
 from hoidata import store as st
 from hoidata.errors import StoreError
 from hoidata.features import ANCHORS, anchor_points, fixed_anchor_offsets, object_trees
@@ -26,29 +27,31 @@ def compute_features(path: str | os.PathLike, *, view: str = "clean", anchor: st
     if anchor not in ANCHORS:
         raise StoreError(f"--anchor {anchor!r}: one of {', '.join(ANCHORS)}")
     p = os.fspath(path)
-    group = st.open_group(p, mode="r+")
-    points = group["objects/points"][:]
+    group = st.open_group(p, mode="r+")  # the features arrays' door; the inputs are read through the Store
+    store = open_store(p)
+    points = store.object_points
     clean = st.view_path(view) == ""
     if splits:
         for s in splits:
-            st.split_group(group, s, p, "its clean view has no hand to compute features of "
-                                        "(name a view: --view perturbed/NAME)" if clean else None)
+            store.split(s, "its clean view has no hand to compute features of "
+                           "(name a view: --view perturbed/NAME)" if clean else None)
     elif clean:  # every split with a clean hand
-        splits = st.ground_truth_splits(group)
+        splits = [s for s in store if store[s].ground_truth]
     else:  # every split that holds the view (a tracker's output may exist in one split only)
-        splits = [s for s in st.split_groups(group) if st.view_path(view) in group[s]]
+        splits = [s for s in store if st.view_path(view) in store[s]]
         if not splits:
             raise StoreError(f"{p}: view {view!r}: not in any split of this store")
     out_name = ANCHORS[anchor]
     tree_of = object_trees(points)
 
-    total = sum(st.split_frames(group[s]) for s in splits)
+    total = sum(len(store[s]) for s in splits)
     with progress_bar(f"features {anchor}", total, unit="frames", enabled=show_progress) as advance:
         for s in splits:
-            sg = group[s]
-            vg = st.open_view(sg, view, p)
-            F = st.split_frames(sg)
-            chunk = st.split_chunk(sg)
+            spl = store[s]
+            src = spl.view(view)  # checked reads: a missing or damaged chunk is a one-line error
+            vg = st.open_view(group[s], view, p)  # the same view's group, written into
+            F = len(spl)
+            chunk = spl.chunk
             if anchor == "closest-vertex":
                 specs = st.FRAME_SPECS
                 arrays = {n: st.create_frame_array(vg, n, specs[n], F, chunk)
@@ -60,9 +63,9 @@ def compute_features(path: str | os.PathLike, *, view: str = "clean", anchor: st
                 arrays = {out_name: st.create_frame_array(vg, out_name, spec, F, chunk)}
             for lo in range(0, F, chunk):
                 hi = min(F, lo + chunk)
-                verts = vg["hand/verts"][lo:hi]
-                objs = sg["frame/object"][lo:hi]
-                R, t = sg["object/rotation"][lo:hi].astype(np.float64), sg["object/translation"][lo:hi].astype(np.float64)
+                verts = src["hand/verts"][lo:hi]
+                objs = spl["frame/object"][lo:hi]
+                R, t = spl["object/rotation"][lo:hi].astype(np.float64), spl["object/translation"][lo:hi].astype(np.float64)
                 if anchor == "closest-vertex":
                     off, idx = features_for_frames(verts, objs, R, t, tree_of)
                     arrays["features/closest_offset"][lo:hi] = off

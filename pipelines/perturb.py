@@ -11,16 +11,16 @@ complete, and metadata re-consolidated, only when every block is written.
 from __future__ import annotations
 
 import functools
+import json
 import os
 import uuid
 from dataclasses import asdict
 
 import numpy as np
 
-from hoidata import __version__
+from hoidata import __version__, open_store
 from hoidata import store as st
 from hoidata.errors import InputError, StoreError
-from hoidata.mano import ManoLayer, load_mano, resolve_mano
 from hoidata.perturb import Sigmas, perturb_params
 from hoidata.views import features_for_frames, hands_from_params
 
@@ -32,23 +32,21 @@ VIEW_SPECS = ("hand/verts", "hand/joints", "features/closest_offset", "features/
 
 
 @functools.lru_cache(maxsize=8)
-def _layer(path: str, side: str, use_pca: bool, comps: int, flat: bool) -> ManoLayer:
+def _worker_store(path: str, mano: str | None, made: str):
+    """The :class:`hoidata.Store` a worker process builds its MANO layers through, opened once
+    per process, store and ``--mano`` override (the Store keeps each layer it builds).
+    ``made`` is the store's root ``hoi`` attrs as JSON: a store made again at the same path
+    is opened afresh."""
     import torch
 
     torch.set_num_threads(1)
-    return ManoLayer(load_mano(path, side), use_pca=use_pca, num_pca_comps=comps, flat_hand_mean=flat)
+    return open_store(path, mano=mano)
 
 
 def _open(path: str):
     import zarr
 
     return zarr.open_group(path, mode="r+", use_consolidated=False)
-
-
-def layer_config(split_group) -> tuple[bool, int, bool]:
-    """(use_pca, num_pca_comps, flat_hand_mean) of the store's hand parameters (any split)."""
-    a = st.hand_layer_attrs(split_group)
-    return bool(a.get("use_pca", True)), int(a.get("num_pca_comps", 24)), bool(a.get("flat_hand_mean", True))
 
 
 #: The per-frame arrays of the clean split a perturbed view is computed from.
@@ -64,8 +62,8 @@ def perturb_block(task: dict) -> int:
     sg = g[task["split"]]
     a, b = task["start"], task["stop"]
     sl = slice(a, b)
-    use_pca, comps, flat = layer_config(sg)
-    layers = {side: _layer(p, side, use_pca, comps, flat) for side, p in task["mano"].items()}
+    made = json.dumps(st.hoi_attrs(g), sort_keys=True, default=str)
+    layers = _worker_store(task["store"], task["mano"], made)[task["split"]].mano_layers()
     go, hp, tr = perturb_params(sg["hand/params/global_orient"][sl], sg["hand/params/hand_pose"][sl],
                                 sg["hand/params/transl"][sl], seed=task["seed"], split=task["split"], start=a,
                                 sigmas=Sigmas(**task["sigmas"]))
@@ -101,7 +99,8 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
     st.check_view_name(name)
     view = f"perturbed/{name}"
     group = st.open_group(p, mode="r+")
-    mano_paths = resolve_mano(group, mano, p)
+    open_store(p, mano=mano).mano_paths  # a missing or mismatched MANO file is refused here, before any task
+    mano = None if mano is None else os.fspath(mano)
     splits = splits or st.ground_truth_splits(group)  # a split without ground truth has nothing to perturb
     for s in splits:
         sg = st.checked(st.split_group(group, s, p, "hoi perturb adds noise to the clean hand's MANO parameters"), p)
@@ -166,7 +165,7 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
         for a in range(0, F, step):
             if a not in done:
                 tasks.append({"store": p, "split": s, "view": view, "start": a, "stop": min(F, a + step),
-                              "seed": int(seed), "sigmas": asdict(sigmas), "mano": mano_paths})
+                              "seed": int(seed), "sigmas": asdict(sigmas), "mano": mano})
     total = sum(group[s]["hand/verts"].shape[0] for s in splits)
     written = 0
     with dask_client(workers, scheduler) as client, \

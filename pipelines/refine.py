@@ -19,11 +19,11 @@ import time
 
 import numpy as np
 
-from hoidata import __version__
+from hoidata import __version__, open_store
 from hoidata import store as st
 from hoidata.errors import StoreError
 from hoidata.features import ANCHORS
-from hoidata.mano import TIP_VERTEX_IDS, ManoLayer, load_mano, resolve_mano, store_joint_regressor
+from hoidata.mano import ManoLayer, joints_from_verts
 from hoidata.progress import progress_bar
 from hoidata.safe_pickle import sha256_file
 from hstnet.postopt import PostOptConfig, fit_clip
@@ -33,7 +33,6 @@ from hstnet.checkpoint import load_checkpoint, model_from_checkpoint
 from .baseline import PREDICTION_SPECS, begin_view, end_view
 from .framewriter import SplitWriter
 from .ledger import read_ledger, remove_ledger, remove_partial_writes, write_ledger
-from .perturb import layer_config
 
 
 def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view: str, split: str = "test",
@@ -50,14 +49,16 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
     p = os.fspath(path)
     st.check_view_name(name)
     st.check_view_name(f"{name}-coarse")  # post-optimisation also writes NAME-coarse
-    group = st.open_group(p, mode="r+")
+    group = st.open_group(p, mode="r+")  # the outputs' door; every input is read through the Split
     sg = st.split_group(group, split, p)
-    if st.view_path(view) == "" and not st.has_ground_truth(sg):
-        st.require_ground_truth(sg, p, "refine a view of it instead: import a tracker's output with "
-                                       f"hoi refine --tracker FILE --split {split} --name NAME")
+    store = open_store(p, mano=mano)
+    spl = store[split]
+    if st.view_path(view) == "":
+        spl.require_ground_truth("refine a view of it instead: import a tracker's output with "
+                                 f"hoi refine --tracker FILE --split {split} --name NAME")
     # input reads are checked: a missing or damaged chunk is a one-line error naming it, never NaN
-    src = st.checked(st.open_view(sg, view, p), p)
-    rsg = st.checked(sg, p)
+    src = spl.view(view)
+    rsg = spl.clean
     ckpt = load_checkpoint(checkpoint)
     model = model_from_checkpoint(ckpt, os.fspath(checkpoint)).to(device).eval()
     anchor = (ckpt.get("train_config") or {}).get("anchor", "closest-vertex")
@@ -80,7 +81,7 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
     outputs = {coarse_name: (PREDICTION_SPECS, {**attrs, "stage": "coarse (network output, blended windows)"})}
     if post_opt:
         outputs[out_name] = (specs, {**attrs, "stage": "post-optimised MANO fit", "post_opt": postopt.to_dict()})
-    cs, cl = sg["clips/start"][:], sg["clips/length"][:]
+    cs, cl = spl.clips
     ledger_name = f"hoi-ledger-refine-{split}-{name.replace('/', '-')}.json"
     run_params = st.json_safe({"checkpoint_sha256": ck_hash, "view": view, "split": split, "name": name,
                                "post_opt": postopt.to_dict() if post_opt else None, "stride": stride,
@@ -101,13 +102,17 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
         return {"store": p, "view": out_name, "coarse_view": coarse_name, "frames": int(cl.sum()),
                 "already_complete": True, **{k: made.get(k, 0.0) for k in (
                     "network_s_per_30_frames", "post_opt_s_per_30_frames", "post_opt_iterations_mean")}}
-    chunk = st.split_chunk(sg)  # any split: the evaluation split has no hand/verts
+    chunk = spl.chunk  # any split: the evaluation split has no hand/verts
     # every chunk of every input array present (one listing each), before an output is begun or replaced
     for arr in ["hand/verts", feat_name] + [f"hand/params/{k}" for k in ("global_orient", "hand_pose", "transl")
                                              if post_opt and f"hand/params/{k}" in src]:
         src[arr].verify()
     for arr in ("object/rotation", "object/translation", "frame/object", "frame/is_left", "frame/sequence"):
         rsg[arr].verify()
+    # the store's MANO (per side, in the split's parameter convention) and joint regressor, before
+    # an output is begun: an unusable or mismatched --mano is refused with the outputs untouched
+    layers: dict[str, ManoLayer] = spl.mano_layers() if post_opt else {}
+    regressor = spl.joint_regressor()
     # temp files of writes a killed run did not finish (chunks, or the groups' metadata while
     # it created its views or consolidated), whichever path this run takes
     remove_partial_writes(p)
@@ -130,13 +135,6 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
             writers[v] = SplitWriter(sg[v], sp, chunk, flushed=ledger["flushed"][v], start=start, create=False)
     coarse_w = writers[coarse_name]
     fine_w = writers.get(out_name) if post_opt else None
-    layers: dict[str, ManoLayer] = {}
-    if post_opt:
-        use_pca, comps, flat = layer_config(sg)
-        for side, mp in resolve_mano(group, mano, p).items():
-            layers[side] = ManoLayer(load_mano(mp, side), use_pca=use_pca, num_pca_comps=comps, flat_hand_mean=flat)
-    regressor = store_joint_regressor(group, mano, p)
-    centroids = group["objects/points"][:].astype(np.float64).mean(axis=1)
     has_params = "hand/params/hand_pose" in src
     with progress_bar(f"refine {split}", int(cl.sum()), unit="frames", enabled=show_progress) as advance:
         advance(int(cl[:first].sum()))
@@ -147,13 +145,12 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
             verts_in = src["hand/verts"][sl]
             R = rsg["object/rotation"][sl].astype(np.float64)
             t = rsg["object/translation"][sl].astype(np.float64)
-            o = int(rsg["frame/object"][int(a)])
-            centres = (np.einsum("i,nij->nj", centroids[o], R) + t).astype(np.float32)
+            centres = spl.object_centres(sl).astype(np.float32)  # the centre training normalises around
             t0 = time.perf_counter()
             coarse = refine_clip(model, verts_in, src[feat_name][sl], centres, window, stride, batch_size, device,
                                  rotation=R.astype(np.float32), translation=t.astype(np.float32))
             t_net = time.perf_counter() - t0
-            cj = np.concatenate([np.einsum("jv,nvc->njc", regressor, coarse), coarse[:, list(TIP_VERTEX_IDS)]], 1)
+            cj = joints_from_verts(coarse, regressor)
             coarse_w.append({"hand/verts": coarse, "hand/joints": cj.astype(np.float32)})
             coarse_w.flush()
             if post_opt:
@@ -163,10 +160,10 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
                     init = {k: src[f"hand/params/{k}"][sl] for k in ("global_orient", "hand_pose", "transl")}
                 else:  # no parameters in the input view: start flat, translated onto the coarse hand
                     init = _flat_init(layers["left" if left else "right"], coarse, left,
-                                      sg["sequences/v_template"][row])
+                                      rsg["sequences/v_template"][row])
                 t0 = time.perf_counter()
                 fit = fit_clip(layers["left" if left else "right"], coarse, init, is_left=left,
-                               v_template=sg["sequences/v_template"][row], betas=sg["sequences/betas"][row],
+                               v_template=rsg["sequences/v_template"][row], betas=rsg["sequences/betas"][row],
                                cfg=postopt)
                 t_fit = time.perf_counter() - t0
                 it = int(fit["info"]["iterations"])

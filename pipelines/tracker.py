@@ -37,16 +37,14 @@ from pathlib import Path
 
 import numpy as np
 
-from hoidata import __version__
+from hoidata import __version__, open_store
 from hoidata import store as st
 from hoidata.errors import InputError, StoreError
 from hoidata.features import object_trees
 from hoidata.geometry import mirror_points
 from hoidata.grab import load_npz
-from hoidata.mano import TIP_VERTEX_IDS, ManoLayer, load_mano, resolve_mano, store_joint_regressor
+from hoidata.mano import joints_from_verts
 from hoidata.views import features_for_frames
-
-from .perturb import layer_config
 
 
 def _field(d: dict, key: str, src: str, shape: tuple) -> np.ndarray:
@@ -64,8 +62,10 @@ def import_tracker(path: str | os.PathLike, sources: list[str | os.PathLike], *,
                    name: str = "tracker", mano: str | None = None, overwrite: bool = False) -> dict:
     """Write ``<split>/perturbed/<name>`` from tracker files (a list of files or folders of ``*.npz``)."""
     p = os.fspath(path)
-    group = st.open_group(p, mode="r+")
+    group = st.open_group(p, mode="r+")  # the view's door; the split is read through the Split
     sg = st.split_group(group, split, p)
+    store = open_store(p, mano=mano)
+    spl = store[split]
     view = f"perturbed/{st.check_view_name(name)}"
     if view in sg and not overwrite:
         raise StoreError(f"{p}: view {view!r} already exists; use --overwrite to replace it")
@@ -75,11 +75,11 @@ def import_tracker(path: str | os.PathLike, sources: list[str | os.PathLike], *,
         files += sorted(s.glob("*.npz")) if s.is_dir() else [s]
     if not files:
         raise InputError(", ".join(map(str, sources)), None, "no tracker .npz files")
-    F = st.split_frames(sg)
-    names, hands = sg["sequences/name"][:], sg["sequences/hand"][:]
-    row_of = {(str(n), str(h)): i for i, (n, h) in enumerate(zip(names, hands))}
+    F = len(spl)
+    row_of = {seq: i for i, seq in enumerate(spl.sequences)}
+    c = spl.clean
     # frame lookup by (sequence row, source frame), vectorised: sorted 64-bit keys
-    keys = (sg["frame/sequence"][:].astype(np.int64) << 32) | sg["frame/source_frame"][:].astype(np.int64)
+    keys = (spl.frame_rows.astype(np.int64) << 32) | np.asarray(c["frame/source_frame"][...]).astype(np.int64)
     order = np.argsort(keys)
     sorted_keys = keys[order]
     verts = np.full((F, 778, 3), np.nan, np.float32)
@@ -87,10 +87,7 @@ def import_tracker(path: str | os.PathLike, sources: list[str | os.PathLike], *,
     pose_dim = st.hand_pose_dim(sg)
     params = {k: np.full((F, n), np.nan) for k, n in (("global_orient", 3), ("hand_pose", pose_dim), ("transl", 3))}
     has_params = True
-    use_pca, comps, flat = layer_config(sg)
-    mano_paths = resolve_mano(group, mano, p)
-    layers: dict[str, ManoLayer] = {}
-    reg = store_joint_regressor(group, mano, p)
+    reg = spl.joint_regressor()  # the store's MANO resolved (and --mano checked) before any file is read
     for f in files:
         src = str(f)
         d = load_npz(f)
@@ -111,16 +108,13 @@ def import_tracker(path: str | os.PathLike, sources: list[str | os.PathLike], *,
             v = _field(d, "verts", src, (len(frames), 778, 3)).astype(np.float32)[keep]
             has_params = False
             v = mirror_points(v) if hand == "left" else v
-            j = np.concatenate([np.einsum("jv,nvc->njc", reg, v), v[:, list(TIP_VERTEX_IDS)]], axis=1)
+            j = joints_from_verts(v, reg)
         else:
             go = _field(d, "global_orient", src, (len(frames), 3))[keep]
             hp = _field(d, "hand_pose", src, (len(frames), pose_dim))[keep]
             tr = _field(d, "transl", src, (len(frames), 3))[keep]
-            betas = _field(d, "betas", src, (10,)) if "betas" in d else sg["sequences/betas"][row]
-            if hand not in layers:
-                layers[hand] = ManoLayer(load_mano(mano_paths[hand], hand), use_pca=use_pca, num_pca_comps=comps,
-                                         flat_hand_mean=flat)
-            v, j = layers[hand](go, hp, tr, betas=betas, v_template=sg["sequences/v_template"][row])
+            betas = _field(d, "betas", src, (10,)) if "betas" in d else c["sequences/betas"][row]
+            v, j = spl.mano_layer(hand)(go, hp, tr, betas=betas, v_template=c["sequences/v_template"][row])
             if hand == "left":
                 v, j = mirror_points(v), mirror_points(j)
             for k, a in (("global_orient", go), ("hand_pose", hp), ("transl", tr)):
@@ -130,14 +124,13 @@ def import_tracker(path: str | os.PathLike, sources: list[str | os.PathLike], *,
     if missing:
         raise InputError(", ".join(map(str, sources)), "source_frame",
                          f"{missing} of the {F} frames of split {split!r} are not covered by the tracker files")
-    points = group["objects/points"]
-    off, idx = features_for_frames(verts, sg["frame/object"][:], sg["object/rotation"][:].astype(np.float64),
-                                   sg["object/translation"][:].astype(np.float64), object_trees(points))
+    off, idx = features_for_frames(verts, c["frame/object"][...], c["object/rotation"][...].astype(np.float64),
+                                   c["object/translation"][...].astype(np.float64), object_trees(store.object_points))
     st.remove_view(sg, view)
     vg = sg.require_group(view)
     vg.attrs.update(st.json_safe({"kind": "tracker", "made_by": f"hoi {__version__} refine --tracker",
                                   "sources": [str(f) for f in files], "complete": False}))
-    chunk = st.split_chunk(sg)
+    chunk = spl.chunk
     specs = st.frame_specs(pose_dim)
     arrays = {"hand/verts": verts, "hand/joints": joints, "features/closest_offset": off,
               "features/closest_index": idx}

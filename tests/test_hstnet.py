@@ -20,7 +20,7 @@ from hoidata.torchdata import ChunkAwareSampler, WindowDataset
 from hstnet.model import (gaussian_lowpass, HierarchicalTemporalEncoder, HSTNet, PointNetSpatialEncoder, ReconstructionDecoder,
                           SpatialBlock, ball_query, farthest_point_sample, preset)
 from hstnet.checkpoint import load_checkpoint
-from hstnet.train import TrainConfig, train
+from hstnet.train import TrainConfig, build_parser, train
 from pipelines.perturb import perturb_store
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -295,3 +295,99 @@ def test_checkpoint_from_before_new_config_fields_loads_as_trained(template):
     net = model_from_checkpoint(ckpt)
     assert net.cfg.frame == "window" and net.cfg.base_sigma == 0 and net.cfg.decoder_lowpass == ()
     assert net.cfg.base_mix is False
+
+
+# --------------------------------------------------------------------------- python -m hstnet.train
+
+
+def _module(args, timeout=600):
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    return subprocess.run([sys.executable, "-m", "hstnet.train", *map(str, args)], env=env, capture_output=True,
+                          text=True, timeout=timeout, cwd=ROOT)
+
+
+def test_module_entry_trains_like_hoi_train(tstore, tmp_path):
+    """``python -m hstnet.train`` (argparse, no click) runs the same run as ``hoi train`` with the
+    same options: the same config, log and weights."""
+    opts = ["--view", "perturbed/balanced", "--preset", "tiny", "--steps", "3", "--batch-size", "2",
+            "--val-every", "3", "--log-every", "1", "--device", "cpu", "--seed", "2", "--quiet"]
+    p = _module([tstore, "--out", tmp_path / "m", "--loader-workers", "0", *opts])
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert p.stdout.strip().startswith(f"run {tmp_path / 'm'}: step 3, best val MPJPE")
+    r = CliRunner().invoke(cli, ["train", str(tstore), "--out", str(tmp_path / "c"), "--loader-workers", "0", *opts])
+    assert r.exit_code == 0, r.output
+    a, b = load_checkpoint(tmp_path / "m" / "last.pt"), load_checkpoint(tmp_path / "c" / "last.pt")
+    assert a["step"] == b["step"] == 3
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    ca = json.loads((tmp_path / "m" / "config.json").read_text())["train"]
+    cb = json.loads((tmp_path / "c" / "config.json").read_text())["train"]
+    assert ca.pop("out") != cb.pop("out") and ca == cb
+    assert ca["seed"] == 2 and ca["batch_size"] == 2 and ca["preset"] == "tiny" and ca["workers"] == 0
+
+    def losses(run):
+        return [json.loads(ln)["loss"] for ln in (run / "log.jsonl").read_text().splitlines() if "loss" in ln]
+
+    assert losses(tmp_path / "m") == losses(tmp_path / "c") and len(losses(tmp_path / "m")) == 3
+
+
+def test_module_entry_errors_are_one_line(tstore, tmp_path):
+    bad = [
+        (["--out", tmp_path / "x", "--batch-size", "0"], "--batch-size", 2),
+        (["--out", tmp_path / "x", "--lr", "nan"], "--lr", 2),
+        (["--out", tmp_path / "x", "--bogus"], "--bogus", 2),
+        (["--view", "perturbed/balanced"], "--out", 2),  # --out is required, as in hoi train
+        (["--out", tmp_path / "x", "--resume", "--overwrite"], "exclude each other", 2),
+        (["--out", tmp_path / "x", "--config", tmp_path / "none.json"], "none.json", 2),
+    ]
+    for args, named, code in bad:
+        p = _module([tstore, *args], timeout=120)
+        lines = p.stderr.strip().splitlines()
+        assert p.returncode == code and len(lines) == 1 and lines[0].startswith("error: "), (args, p.stderr)
+        assert named in lines[0] and "Traceback" not in p.stderr and "usage:" not in p.stderr, (args, p.stderr)
+    # a HoiError from the run (a view the store lacks): the very line and exit code of hoi train
+    args = [str(tstore), "--view", "perturbed/nope", "--out", str(tmp_path / "y"), "--quiet"]
+    p = _module(args, timeout=120)
+    r = CliRunner().invoke(cli, ["train", *args])
+    assert p.returncode == r.exit_code != 0
+    assert p.stderr.strip() == r.stderr.strip() and "perturbed/nope" in p.stderr and len(p.stderr.splitlines()) == 1
+    assert not (tmp_path / "y" / "last.pt").exists()
+
+
+def test_module_parser_has_every_hoi_train_option(capsys):
+    """Every option of ``hoi train`` exists in ``python -m hstnet.train`` with its default and
+    choices; ``--workers`` is the old name of ``--loader-workers`` in both."""
+    import click
+
+    from hstnet.train import config_from_args, parse_args
+
+    parser = build_parser()
+    actions = {s: a for a in parser._actions for s in a.option_strings}
+    command = cli.commands["train"]
+    defaults = command.make_context("train", ["S", "--out", "o"]).params  # click's values when not given
+    for param in command.params:
+        if not isinstance(param, click.Option):
+            continue
+        for flag in param.opts:
+            assert flag in actions, flag
+            act = actions[flag]
+            if param.required:
+                assert act.required, flag
+            else:
+                assert act.default == defaults[param.name], (flag, act.default, defaults[param.name])
+            if isinstance(param.type, click.Choice):
+                assert list(act.choices) == list(param.type.choices), flag
+            if param.is_flag:
+                assert act.nargs == 0, flag
+    assert parse_args(["S", "--out", "o", "--loader-workers", "3"]).workers == 3
+    assert capsys.readouterr().err == ""
+    assert parse_args(["S", "--out", "o", "--workers", "2"]).workers == 2
+    assert capsys.readouterr().err.strip() == ("warning: python -m hstnet.train: --workers is now --loader-workers "
+                                               "(the old name goes in the next release)")
+    with pytest.raises(SystemExit) as e:
+        parse_args(["S", "--out", "o", "--workers", "2", "--loader-workers", "1"])
+    assert e.value.code == 2 and "give --loader-workers only" in capsys.readouterr().err
+    cfg = config_from_args(parse_args(["S", "--out", "o", "--spatial", "pointnet", "--steps", "5"]))
+    assert cfg.store == "S" and cfg.steps == 5 and cfg.model_overrides == {"spatial": "pointnet"}
+    assert cfg.lr == TrainConfig(store="S").lr and cfg.val_every == TrainConfig(store="S").val_every
+    assert cfg.workers == 0 and cfg.out == "o"

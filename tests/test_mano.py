@@ -13,7 +13,7 @@ import pytest
 import scipy.sparse
 
 from hoidata.errors import InputError
-from hoidata.mano import TIP_VERTEX_IDS, ManoLayer, find_mano_file, load_mano
+from hoidata.mano import TIP_VERTEX_IDS, ManoLayer, find_mano_file, joints_from_verts, load_mano
 from hoidata.synth.hand_model import build_hand_arrays
 from hoidata.synth.mano_file import dumps_mano, write_mano_pkl
 
@@ -92,6 +92,41 @@ def test_zero_pose_gives_template_plus_translation(model_dir, arrays):
     J = scipy.sparse.csc_matrix(arrays["J_regressor"]) @ tmpl
     np.testing.assert_allclose(j[:, :16], J[None] + tr[:, None], atol=2e-6)
     np.testing.assert_allclose(j[:, 16:], v[:, list(TIP_VERTEX_IDS)], atol=0)
+
+
+def test_joints_from_verts_numpy_and_torch(model_dir, arrays):
+    """The one joint regression (16 regressed + 5 tips): the sparse regressor applied frame by
+    frame, for numpy arrays and torch tensors, any leading shape; torch keeps the gradient.
+    Unposed, it equals the layer's own (kinematic) joints."""
+    import torch
+
+    layer = ManoLayer(load_mano(model_dir, "right"))
+    rng = np.random.default_rng(4)
+    n = 12
+    v, j = layer(rng.normal(scale=0.5, size=(n, 3)), rng.normal(size=(n, 24)), rng.normal(size=(n, 3)))
+    sparse = scipy.sparse.csc_matrix(arrays["J_regressor"])
+    reg = np.asarray(sparse.todense(), np.float32)
+    got = joints_from_verts(v, reg)
+    assert isinstance(got, np.ndarray) and got.shape == (n, 21, 3) and got.dtype == np.float32
+    ref = np.stack([sparse @ v[i].astype(np.float64) for i in range(n)])  # independent: scipy, per frame
+    np.testing.assert_allclose(got[:, :16], ref, atol=2e-6)
+    np.testing.assert_array_equal(got[:, 16:], v[:, list(TIP_VERTEX_IDS)])
+    np.testing.assert_array_equal(got[:, 16:], j[:, 16:])  # the layer's tips: the same vertices
+    # at zero pose the kinematic joints are the regressed ones
+    v0, j0 = layer(np.zeros((2, 3)), np.zeros((2, 24)), rng.normal(size=(2, 3)))
+    np.testing.assert_allclose(joints_from_verts(v0, reg), j0, atol=2e-6)
+    # leading dims (B, T) and a single hand
+    assert joints_from_verts(v.reshape(3, 4, 778, 3), reg).shape == (3, 4, 21, 3)
+    np.testing.assert_allclose(joints_from_verts(v.reshape(3, 4, 778, 3), reg).reshape(n, 21, 3), got, atol=1e-7)
+    np.testing.assert_allclose(joints_from_verts(v[5], reg), got[5], atol=1e-7)
+    # torch: the regressor follows the tensor's dtype; float64 in, float64 out; differentiable
+    tv = torch.tensor(v.reshape(3, 4, 778, 3), dtype=torch.float64, requires_grad=True)
+    tj = joints_from_verts(tv, torch.from_numpy(reg))
+    assert tj.shape == (3, 4, 21, 3) and tj.dtype == torch.float64
+    np.testing.assert_allclose(tj.detach().numpy().reshape(n, 21, 3)[:, :16], ref, atol=2e-6)
+    tj[..., 0, 0].sum().backward()  # d(wrist x)/d(vertex x) is the regressor's first row, in every window
+    np.testing.assert_allclose(tv.grad[1, 2, :, 0].numpy(), reg[0], atol=1e-7)
+    assert joints_from_verts(torch.from_numpy(v), reg).dtype == torch.float32  # a numpy regressor works too
 
 
 def test_forward_matches_a_direct_smplx_call(tmp_path, model_dir, arrays):

@@ -66,6 +66,40 @@ def test_same_view_for_any_partition_and_workers(pstore, tmp_path):
     assert _view_digest(other, "perturbed/balanced") == _view_digest(pstore, "perturbed/balanced")
 
 
+def test_mano_override_reaches_the_workers(pstore, mano_dir, tmp_path):
+    """With the MANO files recorded at prepare time gone, ``mano=`` (``--mano``) is what the
+    dask workers build their layers from: the same view as with the recorded files; without
+    it, or with another model, a one-line error before any view is begun."""
+    from hoidata import store as st
+    from hoidata.errors import InputError
+
+    other = tmp_path / "m.zarr"
+    shutil.copytree(pstore, other)
+    g = zarr.open_group(str(other), mode="r+", use_consolidated=False)
+    attrs = dict(g.attrs["hoi"])
+    attrs["mano_paths"] = {side: str(tmp_path / "gone" / f"MANO_{side.upper()}.pkl") for side in attrs["mano"]}
+    g.attrs["hoi"] = attrs
+    st.consolidate(other)
+    moved = tmp_path / "mano-moved"
+    shutil.copytree(mano_dir, moved)
+    with pytest.raises(StoreError, match="pass --mano"):
+        perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, name="b2", workers=0,
+                      show_progress=False)
+    assert "perturbed/b2" not in zarr.open_group(str(other), mode="r")["test"]
+    wrong = tmp_path / "mano-wrong"
+    wrong.mkdir()
+    for f in moved.iterdir():  # the left file as both sides: a model the store was not prepared with
+        shutil.copy(moved / "MANO_LEFT.pkl", wrong / f.name)
+    with pytest.raises(InputError, match="sha256"):
+        perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, name="b2", mano=wrong,
+                      workers=0, show_progress=False)
+    assert "perturbed/b2" not in zarr.open_group(str(other), mode="r")["test"]
+    perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, name="b2", mano=moved, workers=2,
+                  block_chunks=1, show_progress=False)
+    a = {k.replace("perturbed/b2", "perturbed/balanced"): v for k, v in _view_digest(other, "perturbed/b2").items()}
+    assert len(a) > 0 and a == _view_digest(pstore, "perturbed/balanced")
+
+
 def test_resume_after_a_crash(pstore, store, tmp_path):
     other = tmp_path / "r.zarr"
     shutil.copytree(store, other)

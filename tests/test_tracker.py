@@ -47,6 +47,13 @@ def test_import_vertices_and_parameters(store, tmp_path):
     np.testing.assert_allclose(g["test/perturbed/trk-params/hand/joints"][:], g["test/hand/joints"][:], atol=2e-5)
     np.testing.assert_allclose(g["test/perturbed/trk-verts/features/closest_offset"][:],
                                g["test/features/closest_offset"][:], atol=1e-6)
+    # a vertex-only tracker's joints: MANO's sparse regressor applied frame by frame, then the tip vertices
+    from hoidata.mano import TIP_VERTEX_IDS, load_mano
+
+    J = load_mano(g.attrs["hoi"]["mano_paths"]["right"], "right").arrays["J_regressor"]
+    v = g["test/perturbed/trk-verts/hand/verts"][:].astype(np.float64)
+    ref = np.concatenate([np.stack([J @ x for x in v]), v[:, list(TIP_VERTEX_IDS)]], axis=1)
+    np.testing.assert_allclose(g["test/perturbed/trk-verts/hand/joints"][:], ref, atol=2e-6)
     assert validate_store(out) == []
 
 
