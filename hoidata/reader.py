@@ -368,7 +368,11 @@ class Split:
 
     def view(self, name: str = "clean") -> View:
         """A complete view; a one-line error names the views there are otherwise."""
-        if st.view_path(name) == "":
+        try:
+            vp = st.view_path(name)
+        except StoreError as err:
+            raise StoreError(f"{self.store.path}: {err}") from None
+        if vp == "":
             return self.clean
         return View(self, name, st.open_view(self.group, name, self.store.path))
 

@@ -127,7 +127,7 @@ def test_tracker_output_on_the_evaluation_split_is_imported_and_refined(ho3d_roo
         np.testing.assert_allclose(np.linalg.norm(off, axis=1), nearest_distance(posed, verts), atol=2e-6)
         np.testing.assert_allclose(posed[vp["features/closest_index"][f]], verts + off, atol=2e-6)
     # eval still refuses the split: there is no clean hand to compare the tracker with
-    r = runner.invoke(cli, ["eval", str(out), "--split", "evaluation", "--pred", "perturbed/trk-params", "--quiet"])
+    r = runner.invoke(cli, ["eval", str(out), "--split", "evaluation", "--view", "perturbed/trk-params", "--quiet"])
     assert r.exit_code != 0 and "no hand ground truth" in r.output and "Traceback" not in r.output
     # a tiny checkpoint (trained on the clean train split), then refine the tracker view with post-opt
     run = tmp_path / "run"
