@@ -118,10 +118,11 @@ class WindowDataset(torch.utils.data.Dataset):
         self.anchor = anchor
         self.feature_array = ANCHORS[anchor]
         self.cache_mb = cache_mb
-        group = st.open_group(self.store)
-        sg = st.split_group(group, split, self.store,
-                            "training and validation windows need the clean hand as their target")
-        vg = st.open_view(sg, view, self.store)
+        from .reader import open_store
+
+        sp = open_store(self.store).split(split, needs="training and validation windows need the clean hand as "
+                                                        "their target")
+        sg, vg = sp.group, sp.view(view).zarr_group
         if self.feature_array not in vg:
             raise StoreError(f"{self.store}: view {view!r}: has no {self.feature_array} "
                              f"(run hoi features --view {view} --anchor {anchor})")

@@ -25,6 +25,7 @@ import shutil
 import tempfile
 from dataclasses import asdict
 
+from hoidata import open_store
 from hoidata import store as st
 from hoidata.errors import HoiError, InputError
 from hoidata.perturb import Sigmas
@@ -236,8 +237,7 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
     p = os.fspath(path)
     checkpoints = [os.fspath(c) for c in (checkpoints or [])]
     tasks = TASKS if table == 1 else [TASKS[-1]]
-    g = st.open_group(p)
-    st.split_group(g, split, p, "hoi report evaluates against the clean hand")
+    open_store(p).split(split, needs="hoi report evaluates against the clean hand")
     labels_of = {ck: _label(ck) for ck in checkpoints}  # every checkpoint checked before any work
     from hstnet.postopt import PostOptConfig
 

@@ -76,3 +76,27 @@ def ho3d_eval_store(ho3d_root, tmp_path_factory) -> Path:
                  params=PrepareParams(step=1, hands="right", include_evaluation=True), workers=0,
                  show_progress=False, log=quiet)
     return out
+
+
+@pytest.fixture(scope="session")
+def two_hands(store, tmp_path_factory):
+    """A copy of :func:`store` whose left-hand row of a split takes the name of one of its
+    right-hand rows (of another length where there is one): one sequence name with both hands.
+    Returns ``(path, split, name, {hand: row}, the left row's own name)``; treat as read-only."""
+    import shutil
+
+    import numpy as np
+    import zarr
+
+    s = tmp_path_factory.mktemp("two-hands") / "s.zarr"
+    shutil.copytree(store, s)
+    g = zarr.open_group(str(s), mode="r+")
+    split = next(sp for sp in ("test", "val", "train")
+                 if {"left", "right"} <= {str(h) for h in g[f"{sp}/sequences/hand"][:]})
+    hands = [str(h) for h in g[f"{split}/sequences/hand"][:]]
+    counts = np.bincount(g[f"{split}/frame/sequence"][:], minlength=len(hands))
+    left = hands.index("left")
+    right = max((i for i, h in enumerate(hands) if h == "right"), key=lambda i: counts[i] != counts[left])
+    name, own = str(g[f"{split}/sequences/name"][right]), str(g[f"{split}/sequences/name"][left])
+    g[f"{split}/sequences/name"][left] = name
+    return s, split, name, {"right": right, "left": left}, own

@@ -223,26 +223,24 @@ def test_mano_layer_and_regressor(api, plain, smplx_layers):
     np.testing.assert_array_equal(api.hand_faces, smplx_layers["right"].faces.astype(np.int64))
 
 
-def test_row_errors_name_the_choices(api, store, tmp_path):
+def test_row_errors_name_the_choices(api):
     split = api["test"]
     with pytest.raises(StoreError, match="no sequence 'nope'.*--sequences"):
         split.frames("nope")
     name, hand = split.sequences[0]
     with pytest.raises(StoreError, match=f"no {'left' if hand == 'right' else 'right'} hand"):
         split.frames(name, "left" if hand == "right" else "right")
-    # a name with both hands: the hand must be chosen
-    copy = tmp_path / "two-hands.zarr"
-    shutil.copytree(store, copy)
-    g = zarr.open_group(str(copy), mode="r+")
-    names = np.asarray([str(x) for x in g["train/sequences/name"][:]], dtype=object)
-    hands = [str(x) for x in g["train/sequences/hand"][:]]
-    left, right = hands.index("left"), hands.index("right")
-    names[left] = names[right]
-    g["train/sequences/name"][:] = names.astype(str)
-    two = open_store(copy)["train"]
+
+
+def test_a_name_with_both_hands_needs_the_hand(two_hands):
+    path, split, name, rows, _ = two_hands
+    two = open_store(path)[split]
     with pytest.raises(StoreError, match="has hands .*choose one"):
-        two.frames(str(names[right]))
-    assert len(two.frames(str(names[right]), "left")) and len(two.frames(str(names[right]), "right"))
+        two.frames(name)
+    g = zarr.open_group(str(path), mode="r")
+    seq = g[f"{split}/frame/sequence"][:]
+    for hand, row in rows.items():
+        np.testing.assert_array_equal(two.frames(name, hand), np.flatnonzero(seq == row))
 
 
 def test_open_store_refuses_what_open_group_refuses(api, store, tmp_path):

@@ -129,29 +129,6 @@ def test_plot_run_and_eval(tmp_path):
         assert im.size == (res["width"], res["height"])
 
 
-@pytest.fixture(scope="module")
-def two_hands(store, tmp_path_factory):
-    """A copy of the store whose left-hand row of a split takes the name of one of its right-hand
-    rows (of another length where there is one): one sequence name with both hands.
-    Returns ``(path, split, name, {hand: row}, the left row's own name)``."""
-    import shutil
-
-    import zarr
-
-    s = tmp_path_factory.mktemp("two-hands") / "s.zarr"
-    shutil.copytree(store, s)
-    g = zarr.open_group(str(s), mode="r+")
-    split = next(sp for sp in ("test", "val", "train")
-                 if {"left", "right"} <= {str(h) for h in g[f"{sp}/sequences/hand"][:]})
-    hands = [str(h) for h in g[f"{split}/sequences/hand"][:]]
-    counts = np.bincount(g[f"{split}/frame/sequence"][:], minlength=len(hands))
-    left = hands.index("left")
-    right = max((i for i, h in enumerate(hands) if h == "right"), key=lambda i: counts[i] != counts[left])
-    name, own = str(g[f"{split}/sequences/name"][right]), str(g[f"{split}/sequences/name"][left])
-    g[f"{split}/sequences/name"][left] = name
-    return s, split, name, {"right": right, "left": left}, own
-
-
 def test_show_sequence_picks_the_hand_and_refuses_an_ambiguous_name(store, two_hands, tmp_path):
     import zarr
 

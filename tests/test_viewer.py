@@ -131,25 +131,6 @@ def test_show_png_and_plot_through_the_cli(store, tmp_path):
     assert r.exit_code != 0 and "RUN" in r.output
 
 
-@pytest.fixture(scope="module")
-def two_hands(store, tmp_path_factory):
-    """A copy of the store whose left-hand row of a split takes the name of one of its right-hand
-    rows (of another length where there is one): one sequence name with both hands.
-    Returns ``(path, split, name, {hand: row})``."""
-    s = tmp_path_factory.mktemp("two-hands") / "s.zarr"
-    shutil.copytree(store, s)
-    g = zarr.open_group(str(s), mode="r+")
-    split = next(sp for sp in ("test", "val", "train")
-                 if {"left", "right"} <= {str(h) for h in g[f"{sp}/sequences/hand"][:]})
-    hands = [str(h) for h in g[f"{split}/sequences/hand"][:]]
-    counts = np.bincount(g[f"{split}/frame/sequence"][:], minlength=len(hands))
-    left = hands.index("left")
-    right = max((i for i, h in enumerate(hands) if h == "right"), key=lambda i: counts[i] != counts[left])
-    name = str(g[f"{split}/sequences/name"][right])
-    g[f"{split}/sequences/name"][left] = name
-    return s, split, name, {"right": right, "left": left}
-
-
 def _payload(html: str) -> dict:
     import json
 
@@ -162,7 +143,7 @@ def test_page_picks_the_hand_and_refuses_an_ambiguous_name(two_hands, tmp_path):
     from hoidata.errors import StoreError
     from pipelines.viewer import QUANTUM, build_html
 
-    s, split, name, rows = two_hands
+    s, split, name, rows, _ = two_hands
     g = zarr.open_group(str(s), mode="r")
     seq = g[f"{split}/frame/sequence"][:]
     for hand, row in rows.items():

@@ -271,8 +271,9 @@ def test_file_too_large_then_resume(fork, tiny_root, tmp_path):
 
 
 def test_undecodable_chunk_named(store_copy, tmp_path):
-    """A chunk whose blosc frame is damaged in the middle, read by a command without checked
-    reads (features): the store and the array named, not 'blosc decompression: -1'."""
+    """A chunk whose blosc frame is damaged in the middle (its size still matches its header),
+    read by features: the store, the array, the chunk and its frames named, not a bare 'blosc
+    decompression: -1'."""
     s = tmp_path / "s.zarr"
     shutil.copytree(store_copy, s)
     chunk = s / "train/hand/verts/c/0/0/0"  # frames 0-31
@@ -282,7 +283,7 @@ def test_undecodable_chunk_named(store_copy, tmp_path):
     _replace(chunk, bytes(data))
     before = hash_tree(s)
     line = _refused(["features", s, "--view", "clean", "--anchor", "object-center", "--quiet"], tmp_path,
-                    f"{s}: train/hand/verts: a chunk does not decode", "hoi validate")
+                    f"{s}: train/hand/verts: chunk c/0/0/0 (frames 0-31): unreadable", "hoi validate")
     after = hash_tree(s)
     assert {k: after.get(k) for k in before} == before
     _guard("blosc-chunk-features", "a chunk of train/hand/verts with flipped bytes (blosc -1)",
