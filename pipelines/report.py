@@ -237,7 +237,7 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
     p = os.fspath(path)
     checkpoints = [os.fspath(c) for c in (checkpoints or [])]
     tasks = TASKS if table == 1 else [TASKS[-1]]
-    open_store(p).split(split, needs="hoi report evaluates against the clean hand")
+    g = open_store(p).split(split, needs="hoi report evaluates against the clean hand").store.group
     labels_of = {ck: _label(ck) for ck in checkpoints}  # every checkpoint checked before any work
     from hstnet.postopt import PostOptConfig
 
