@@ -8,7 +8,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.hoi-installed
 OUT    ?= demo-out
 
-.PHONY: demo test install bench clean-demo
+.PHONY: demo test install bench clean-demo reliability-doc
 
 install: $(STAMP)
 
@@ -22,6 +22,10 @@ test: $(STAMP)
 
 demo: $(STAMP)
 	OUT=$(OUT) bash scripts/demo.sh
+
+# docs/reliability.md, rendered from what the reliability suite records (`make test` checks it)
+reliability-doc: $(STAMP)
+	$(PY) tests/reliability/make_doc.py
 
 bench: $(STAMP)
 	$(PY) benchmarks/mano_forward.py

@@ -7,7 +7,26 @@ from types import SimpleNamespace
 
 import pytest
 
-from relharness import PREP, ForkServer, timed
+from relharness import PREP, RECORD, ForkServer, timed
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionfinish(session, exitstatus):
+    """docs/reliability.md is checked (or written) at the end of a green run that ran the whole
+    reliability suite, whatever the order of its tests (tests/reliability/make_doc.py)."""
+    if exitstatus != 0 or session.testsfailed:
+        return  # a failed test recorded nothing: the doc would differ for that alone
+    from make_doc import check_doc, missing_from
+
+    if missing_from(RECORD):
+        return  # not the whole suite in this run
+    stale = check_doc(RECORD)
+    if stale:
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter is not None:
+            reporter.ensure_newline()
+            reporter.write_line(f"FAILED: {stale}", red=True)
+        session.exitstatus = 1
 
 
 @pytest.fixture(scope="session")

@@ -2,10 +2,14 @@
 
     python tests/reliability/make_doc.py        # runs tests/reliability and rewrites the doc
 
+    make reliability-doc                        # the same
+
 The suite's tests put each case's message and each command's kill count into
-``relharness.RECORD``; ``test_zz_reliability_doc.py`` renders it with :func:`render` and
-checks that the committed doc equals it (so the doc cannot go stale), or, with
-``HOI_WRITE_RELIABILITY_DOC=1`` (what this script sets), writes it.
+``relharness.RECORD``. When a run of pytest has run the whole reliability suite and every test
+passed, the session's end (``pytest_sessionfinish`` in tests/reliability/conftest.py) renders it
+with :func:`render` and checks that the committed doc equals it (so the doc cannot go stale: a
+difference fails the run), or, with ``HOI_WRITE_RELIABILITY_DOC=1`` (what this script sets),
+writes it. A run of only some of its tests checks nothing.
 """
 
 from __future__ import annotations
@@ -133,6 +137,39 @@ def render(record: dict) -> str:
         "",
     ]
     return "\n".join(out)
+
+
+#: Commands the kill tests must have killed for the doc to be complete.
+KILLED = {"prepare grab", "prepare ho3d", "perturb", "train", "refine", "prepare grab (dask worker)"}
+
+
+def missing_from(record: dict) -> list[str]:
+    """What of the whole reliability suite ``record`` lacks (empty: the doc can be rendered):
+    corpus cases, killed commands, guard groups."""
+    sys.path.insert(0, str(ROOT / "tests" / "data"))
+    import make_bad_corpus
+
+    from relharness import GUARD_GROUPS
+
+    want = {c.id for c, _ in make_bad_corpus.all_cases()}
+    missing = sorted(want - set(record["cases"])) + sorted(KILLED - set(record["kills"]))
+    missing += sorted(set(GUARD_GROUPS) - {g["group"] for g in record["guards"].values()})
+    if not any(k.startswith("damaged-") for k in record["cases"]):
+        missing.append("damaged-* cases")
+    return missing
+
+
+def check_doc(record: dict) -> str | None:
+    """Write (``HOI_WRITE_RELIABILITY_DOC=1``) or compare docs/reliability.md with ``record``'s
+    render; the reason it is stale, or None."""
+    text = render(record)
+    if os.environ.get("HOI_WRITE_RELIABILITY_DOC"):
+        DOC.write_text(text)
+        return None
+    if not DOC.exists() or DOC.read_text() != text:
+        return ("docs/reliability.md differs from what the reliability suite produces now: run "
+                "make reliability-doc")
+    return None
 
 
 def main() -> int:

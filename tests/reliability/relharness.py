@@ -18,7 +18,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 
-#: What the tests found, read by test_zz_reliability_doc.py and tests/reliability/make_doc.py.
+#: What the tests found, rendered into docs/reliability.md at the end of the session (conftest.py, make_doc.py).
 #: ``cases``: bad-input case id -> {group, case, command, message}; ``kills``: command -> counts.
 RECORD: dict[str, dict] = {"cases": {}, "kills": {}, "extra": {}, "guards": {}}
 
