@@ -7,9 +7,6 @@ import time
 from contextlib import contextmanager
 from typing import Callable, Iterator
 
-ProgressFn = Callable[[int, int], None]
-
-
 @contextmanager
 def progress_bar(description: str, total: int, unit: str = "items", enabled: bool | None = None,
                  rate_label: str | None = None) -> Iterator[Callable[..., None]]:

@@ -18,7 +18,7 @@ import hashlib
 import io
 import os
 import pickle
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -167,6 +167,3 @@ def sha256_file(path: str | os.PathLike, block: int = 1 << 20) -> str:
         for chunk in iter(lambda: fh.read(block), b""):
             h.update(chunk)
     return h.hexdigest()
-
-
-Allowed = Mapping[tuple[str, str], Callable[..., Any] | type]

@@ -87,12 +87,3 @@ def smooth_clip_in_frame(x: np.ndarray, method: str, rotation: np.ndarray | None
     R, t = np.asarray(rotation, np.float64), np.asarray(translation, np.float64)
     local = to_local(np.asarray(x, np.float64), R, t)
     return pose_points(smooth_clip(local, method, **kw), R, t).astype(np.asarray(x).dtype)
-
-
-def smooth_in_clips(x: np.ndarray, clip_starts: np.ndarray, clip_lengths: np.ndarray, method: str,
-                    **kw) -> np.ndarray:
-    """Apply :func:`smooth_clip` to each clip of ``x (F, ...)``; frames outside clips are copied."""
-    out = np.array(x, copy=True)
-    for s, n in zip(np.asarray(clip_starts), np.asarray(clip_lengths)):
-        out[s:s + n] = smooth_clip(x[s:s + n], method, **kw)
-    return out

@@ -443,17 +443,6 @@ def set_hoi_attrs(group, **updates: Any) -> dict:
     return attrs
 
 
-def read_json_attr(group, key: str, default: Any = None) -> Any:
-    """An attr that may have been stored as a JSON string by older writers."""
-    value = group.attrs.get(key, default)
-    if isinstance(value, str):
-        try:
-            return json.loads(value)
-        except ValueError:
-            return value
-    return value
-
-
 def remove_view(split_group, view: str) -> None:
     """Delete a view (``--overwrite``) so that no reader opening it meanwhile finds it complete:
     it is marked incomplete first, then its arrays go."""
