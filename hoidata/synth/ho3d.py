@@ -49,6 +49,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import objects as O
+from .motion import minjerk, slerp, smooth_noise, unit
 
 __all__ = ["write_ho3d_root", "YCB_LABELS", "TRAIN_SEQUENCES", "EVAL_SEQUENCES", "ycb_mesh", "write_obj"]
 
@@ -144,36 +145,13 @@ def _corners(v: np.ndarray) -> np.ndarray:
                      for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.float64)
 
 
-# --------------------------------------------------------------------------- motion helpers
-
-
-def _minjerk(tau: np.ndarray) -> np.ndarray:
-    t = np.clip(tau, 0.0, 1.0)
-    return t * t * t * (10.0 - 15.0 * t + 6.0 * t * t)
-
-
-def _slerp(Ra: np.ndarray, Rb: np.ndarray, s: np.ndarray) -> np.ndarray:
-    rel = Rotation.from_matrix(Ra.T @ Rb).as_rotvec()
-    return np.einsum("ij,njk->nik", Ra, Rotation.from_rotvec(rel[None] * s[:, None]).as_matrix())
-
-
-def _smooth_noise(rng: np.random.Generator, n: int, dims: int, scale: float, width: float) -> np.ndarray:
-    from scipy.ndimage import gaussian_filter1d
-
-    pad = 4 * int(width)
-    w = gaussian_filter1d(rng.standard_normal((n + 2 * pad, dims)), sigma=width, axis=0)[pad:pad + n]
-    return scale * w / np.maximum(w.std(axis=0, keepdims=True), 1e-12)
-
-
-def _unit(v) -> np.ndarray:
-    v = np.asarray(v, float)
-    return v / np.linalg.norm(v)
+# --------------------------------------------------------------------------- motion
 
 
 def _frame(x_dir, y_dir) -> np.ndarray:
     """Rotation whose columns are the hand axes (x = fingers, y = back of the hand) in the camera frame."""
-    y = _unit(y_dir)
-    x = _unit(np.asarray(x_dir, float) - y * np.dot(x_dir, y))
+    y = unit(y_dir)
+    x = unit(np.asarray(x_dir, float) - y * np.dot(x_dir, y))
     return np.stack([x, y, np.cross(x, y)], axis=1)
 
 
@@ -208,18 +186,18 @@ def _sequence_motion(rng, T: int, layer, pca_rows: np.ndarray, mv: np.ndarray, b
 
     t = np.arange(T, dtype=float)
     t_grasp, t_close0, t_close1 = 0.42 * T, 0.3 * T, 0.5 * T
-    s_app = _minjerk(t / t_grasp)
-    s_hold = _minjerk((t - t_close1) / (T - 1 - t_close1))
+    s_app = minjerk(t / t_grasp)
+    s_hold = minjerk((t - t_close1) / (T - 1 - t_close1))
     # approach: from far along the back of the hand and sideways, turning into the grasp
-    away = _unit(R_g[:, 1] + 0.45 * R_g[:, 2] * rng.choice([-1.0, 1.0]))
+    away = unit(R_g[:, 1] + 0.45 * R_g[:, 2] * rng.choice([-1.0, 1.0]))
     R_start = R_g @ Rotation.from_rotvec(rng.normal(0.0, 0.25, 3)).as_matrix()
     # hold: lift and turn, object moves with the hand
     lift = np.array([rng.uniform(-0.05, 0.05), rng.uniform(0.08, 0.14), rng.uniform(0.0, 0.06)])
-    R_turn = Rotation.from_rotvec(_unit(rng.normal(size=3)) * rng.uniform(0.4, 0.9)).as_matrix()
+    R_turn = Rotation.from_rotvec(unit(rng.normal(size=3)) * rng.uniform(0.4, 0.9)).as_matrix()
     closure_end = rng.uniform(0.75, 0.9)
-    closure = 0.1 + (closure_end - 0.1) * _minjerk((t - t_close0) / (t_close1 - t_close0))
-    pose_noise = _smooth_noise(rng, T, 45, 0.02, 6.0)
-    pos_noise = _smooth_noise(rng, T, 3, 0.002, 8.0) * (1 - _minjerk((t - 0.2 * T) / (0.2 * T)))[:, None]
+    closure = 0.1 + (closure_end - 0.1) * minjerk((t - t_close0) / (t_close1 - t_close0))
+    pose_noise = smooth_noise(rng, T, 45, 0.02, 6.0)
+    pos_noise = smooth_noise(rng, T, 3, 0.002, 8.0) * (1 - minjerk((t - 0.2 * T) / (0.2 * T)))[:, None]
 
     from hoidata.synth.hand_model import grasp_pose_coefficients
 
@@ -230,9 +208,9 @@ def _sequence_motion(rng, T: int, layer, pca_rows: np.ndarray, mv: np.ndarray, b
         R_h = np.empty((T, 3, 3))
         tr = np.empty((T, 3))
         app = t < t_grasp
-        R_h[app] = _slerp(R_start, R_g, s_app[app])
+        R_h[app] = slerp(R_start, R_g, s_app[app], per_frame=False)
         tr[app] = t_g + (1.0 - s_app[app])[:, None] * dist * away
-        R_h[~app] = np.einsum("nij,jk->nik", _slerp(np.eye(3), R_turn, s_hold[~app]), R_g)
+        R_h[~app] = np.einsum("nij,jk->nik", slerp(np.eye(3), R_turn, s_hold[~app], per_frame=False), R_g)
         tr[~app] = t_g + s_hold[~app, None] * lift
         tr = tr + pos_noise
         # transl so the hand rotates about its root joint: v = R (p - J0) + J0 + transl
