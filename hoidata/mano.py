@@ -17,6 +17,7 @@ of thumb, index, middle, ring and pinky (vertices 745, 317, 444, 556, 673).
 from __future__ import annotations
 
 import contextlib
+import copy
 import io
 import os
 from dataclasses import dataclass, field
@@ -187,6 +188,12 @@ def find_mano_file(path: str | os.PathLike, side: str = "right") -> Path:
     raise InputError(p, name, f"no {name} in this folder or its mano/ subfolder")
 
 
+#: checked arrays and sha256 of each model file read in this process, by real path, with the
+#: file's (device, inode, size, mtime_ns) when it was read: a command that opens a store
+#: several times (resolve_mano per Store, layers, dask workers) reads and hashes a file once
+_LOADED: dict[str, tuple[tuple[int, int, int, int], dict[str, Any], str]] = {}
+
+
 def load_mano(path: str | os.PathLike, side: str = "right") -> ManoModel:
     """Load a MANO model file through the restricted unpickler and check its layout.
 
@@ -195,11 +202,31 @@ def load_mano(path: str | os.PathLike, side: str = "right") -> ManoModel:
     path : a model file, a folder holding ``MANO_{RIGHT,LEFT}.pkl``, or a folder with ``mano/``.
     side : ``"right"`` or ``"left"``; used to pick the file inside a folder.
 
+    A file already loaded in this process, unchanged since (same real path, device, inode,
+    size and mtime_ns), is not read again; every call returns its own copy of the arrays.
     Raises :class:`InputError` naming the file and the field for anything that is not a
     MANO model (refused class, missing key, wrong shape, non-finite values).
     """
     file = find_mano_file(path, side)
     src = str(file)
+    real = os.path.realpath(file)
+    try:
+        st = os.stat(real)
+        version = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+    except OSError:
+        version = None  # load_pickle names the file and why it cannot be read
+    hit = _LOADED.get(real)
+    if version is None or hit is None or hit[0] != version:
+        arrays, digest = _read_model(file, src)
+        if version is not None:
+            _LOADED[real] = (version, arrays, digest)
+    else:
+        arrays, digest = hit[1], hit[2]
+    return ManoModel(side=side, path=src, sha256=digest, arrays=copy.deepcopy(arrays))
+
+
+def _read_model(file: Path, src: str) -> tuple[dict[str, Any], str]:
+    """The checked arrays of the MANO file ``file`` (named ``src`` in errors) and its sha256."""
     raw, digest = load_pickle(file, MANO_GLOBALS, return_sha256=True)
     if not isinstance(raw, dict):
         raise InputError(src, None, f"not a MANO model: the pickle holds a {type(raw).__name__}, not a dict")
@@ -235,7 +262,7 @@ def load_mano(path: str | os.PathLike, side: str = "right") -> ManoModel:
     faces = arrays["f"].astype(np.int64)
     if faces.min() < 0 or faces.max() >= N_VERTS:
         raise InputError(src, "f", f"face indices outside 0..{N_VERTS - 1}")
-    return ManoModel(side=side, path=src, sha256=digest, arrays=arrays)
+    return arrays, digest
 
 
 # --------------------------------------------------------------------------- forward

@@ -70,6 +70,44 @@ def test_arrays_roundtrip(model_dir, arrays):
     assert len(m.sha256) == 64
 
 
+def test_a_model_file_is_read_and_hashed_once_until_it_changes(tmp_path, arrays, monkeypatch):
+    """load_mano and resolve_mano (called once per Store a command opens) read and hash an
+    unchanged file once; each call gets its own arrays; a changed file is read again."""
+    import hashlib
+    import types
+
+    import hoidata.mano as mano_mod
+    from hoidata.mano import resolve_mano
+
+    p = tmp_path / "MANO_RIGHT.pkl"
+    write_mano_pkl(arrays, p)
+    hashed = []
+    real_sha256 = hashlib.sha256
+
+    def counting_sha256(*args):
+        hashed.append(1)
+        return real_sha256(*args)
+
+    monkeypatch.setattr("hoidata.safe_pickle.hashlib.sha256", counting_sha256)
+    first = load_mano(p)
+    assert len(hashed) == 1 and first.sha256 == real_sha256(p.read_bytes()).hexdigest()
+    group = types.SimpleNamespace(attrs={"hoi": {"mano": {"right": first.sha256}, "mano_paths": {"right": str(p)}}})
+    for _ in range(8):
+        assert resolve_mano(group, None, "x.zarr") == {"right": str(p)}
+    again = load_mano(tmp_path, "right")
+    assert len(hashed) == 1 and again.sha256 == first.sha256 and again.path == str(p)
+    again.arrays["v_template"][:] = 0  # a caller's arrays are its own
+    assert np.array_equal(load_mano(p).arrays["v_template"], arrays["v_template"])
+    other = dict(arrays, v_template=arrays["v_template"] + 0.001)
+    write_mano_pkl(other, p)
+    st = p.stat()
+    os.utime(p, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # a later mtime even on a coarse clock
+    changed = load_mano(p)
+    assert len(hashed) == 2 and changed.sha256 == real_sha256(p.read_bytes()).hexdigest() != first.sha256
+    assert np.array_equal(changed.arrays["v_template"], other["v_template"])
+    assert mano_mod.load_mano(p).sha256 == changed.sha256 and len(hashed) == 2
+
+
 def test_path_forms(model_dir, tmp_path):
     assert find_mano_file(model_dir, "left").name == "MANO_LEFT.pkl"
     assert find_mano_file(model_dir / "MANO_RIGHT.pkl").name == "MANO_RIGHT.pkl"
