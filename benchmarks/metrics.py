@@ -31,6 +31,10 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 from hoidata import metrics as M  # noqa: E402
 from hoidata.geometry import pose_points, to_local  # noqa: E402
+from hoidata.meshgeom import distance, voxels  # noqa: E402
+from hoidata.meshgeom.distance import signed_distance_to_mesh  # noqa: E402
+from hoidata.meshgeom.topology import seal_wrist  # noqa: E402
+from hoidata.meshgeom.voxels import object_voxel_centres  # noqa: E402
 
 
 def _ellipsoid_hand(n_lon: int = 37, n_lat: int = 21, axes=(0.09, 0.045, 0.025)):
@@ -62,7 +66,7 @@ def make_hand():
         from hoidata.synth.hand_model import build_hand_arrays
 
         arr = build_hand_arrays("right", seed=0)
-        v, f = M.seal_wrist(np.asarray(arr["v_template"]), np.asarray(arr["f"]))
+        v, f = seal_wrist(np.asarray(arr["v_template"]), np.asarray(arr["f"]))
         return v - v.mean(axis=0), f, "synthetic MANO hand, wrist sealed"
     except Exception as exc:  # noqa: BLE001 - optional module
         v, f = _ellipsoid_hand()
@@ -161,10 +165,10 @@ def main() -> None:
 
     # IV
     print("intersection volume")
-    s_vox, cen = timeit(lambda: M.object_voxel_centres(ov, of, pitch))
+    s_vox, cen = timeit(lambda: object_voxel_centres(ov, of, pitch))
     print(f"  object voxelisation (once per object): {s_vox * 1e3:.1f} ms, {len(cen)} centres")
-    M._GRID_CACHE.data.clear()
-    s, iv = timeit(lambda: M.intersection_volumes(gt_world, hf, (M.object_voxel_centres(ov, of, pitch), R, t), pitch=pitch))
+    voxels._GRID_CACHE.clear()
+    s, iv = timeit(lambda: M.intersection_volumes(gt_world, hf, (object_voxel_centres(ov, of, pitch), R, t), pitch=pitch))
     print(f"  frames intersecting: {(iv > 0).sum()}/{n}, mean IV {iv.mean():.2f} cm^3")
     nb = args.baseline_frames
 
@@ -201,7 +205,7 @@ def main() -> None:
 
     # C-IoU
     print("contact IoU (both hands: pred and gt)")
-    M._MESH_CACHE.data.clear()
+    distance._MESH_CACHE.clear()
     s, (ciou, used, skipped) = timeit(lambda: M.contact_iou(pred_world, gt_world, ov, of, 0.002, R, t))
     print(f"  C-IoU {ciou:.1f} % over {used} frames, {skipped} skipped")
     s_tm, d_tm = timeit(lambda: [(trimesh.proximity.signed_distance(obj_world(i), pred_world[i]),
@@ -226,7 +230,7 @@ def main() -> None:
     # signed distance alone
     pts = gt_world.reshape(-1, 3)
     loc = to_local(gt_world, R, t).reshape(-1, 3)
-    s, _ = timeit(lambda: M.signed_distance_to_mesh(loc, ov, of))
+    s, _ = timeit(lambda: signed_distance_to_mesh(loc, ov, of))
     print(f"  signed_distance_to_mesh, all {len(pts)} hand vertices (no contact pruning): "
           f"{len(pts) / s:.0f} points/s = {n / s:.1f} frames/s")
 

@@ -19,6 +19,8 @@ from hoidata import metrics as M
 from hoidata import open_store
 from hoidata import store as st
 from hoidata.errors import StoreError
+from hoidata.meshgeom.topology import seal_wrist
+from hoidata.meshgeom.voxels import object_voxel_centres
 from hoidata.progress import progress_bar
 from .runner import dask_client, run_in_order
 
@@ -52,8 +54,8 @@ def geometric_block(task: dict) -> dict:
         ciou = np.zeros(len(frames))
         for o, (ov, of) in meshes.items():
             sel = objs == o
-            sv, sf = M.seal_wrist(v[sel], faces)
-            centres = M.object_voxel_centres(ov, of, task["pitch"])
+            sv, sf = seal_wrist(v[sel], faces)
+            centres = object_voxel_centres(ov, of, task["pitch"])
             iv[sel] = M.intersection_volumes(sv, sf, (centres, R[sel], t[sel]), pitch=task["pitch"])
             pd[sel] = M.penetration_depth(v[sel], ov, of, R[sel], t[sel])
             pc = M.contact_masks(v[sel], ov, of, task["threshold"], R[sel], t[sel])

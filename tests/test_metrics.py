@@ -10,6 +10,10 @@ from scipy.spatial.transform import Rotation
 
 from hoidata import metrics as M
 from hoidata.geometry import pose_points, to_local
+from hoidata.meshgeom.distance import signed_distance_to_mesh
+from hoidata.meshgeom.inside import points_inside, winding_number
+from hoidata.meshgeom.topology import is_closed, seal_wrist
+from hoidata.meshgeom.voxels import object_voxel_centres
 
 PITCH = 0.002
 
@@ -35,9 +39,25 @@ def lattice_box(lo, hi, pitch=PITCH):
 
 
 def brute_unsigned_distance(points, verts, faces):
-    tri = verts[faces]
-    q, _ = M._closest_on_triangles(points[:, None, :], tri[None, :, 0], tri[None, :, 1], tri[None, :, 2])
-    return np.linalg.norm(points[:, None, :] - q, axis=2).min(axis=1)
+    """Distance of each point to the nearest triangle, every (point, triangle) pair: the smaller
+    of the distance to the triangle's plane (where the foot of the perpendicular lies inside the
+    triangle, by the signs of the three edge cross products) and the distances to its three edges
+    as clamped segments. Independent of the closest-feature regions of the code under test."""
+    p = np.asarray(points, dtype=np.float64)[:, None, :]  # (M,1,3)
+    tri = np.asarray(verts, dtype=np.float64)[np.asarray(faces)][None]  # (1,F,3,3)
+    a, b, c = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
+    n = np.cross(b - a, c - a)
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    h = np.sum((p - a) * n, axis=-1)
+    foot = p - h[..., None] * n
+    signs = [np.sum(np.cross(y - x, foot - x) * n, axis=-1) for x, y in ((a, b), (b, c), (c, a))]
+    inside = np.all([s >= 0 for s in signs], axis=0) | np.all([s <= 0 for s in signs], axis=0)
+    d = np.where(inside, np.abs(h), np.inf)
+    for x, y in ((a, b), (b, c), (c, a)):
+        e = y - x
+        u = np.clip(np.sum((p - x) * e, axis=-1) / np.sum(e * e, axis=-1), 0.0, 1.0)
+        d = np.minimum(d, np.linalg.norm(p - (x + u[..., None] * e), axis=-1))
+    return d.min(axis=1)
 
 
 # --------------------------------------------------------------------------- MPJPE / MPVPE
@@ -91,16 +111,16 @@ def test_seal_wrist_closes_a_hole(vid, k, flip):
     assert len(ring) == k
     assert not trimesh.Trimesh(verts, f_open, process=False).is_watertight
     ring = np.random.default_rng(vid).permutation(ring)  # the listed order carries no orientation
-    v2, f2 = M.seal_wrist(verts, f_open, ring)
+    v2, f2 = seal_wrist(verts, f_open, ring)
     assert v2.shape == (len(verts) + 1, 3) and f2.shape == (len(f_open) + k, 3)
     assert np.allclose(v2[-1], verts[ring].mean(axis=0))
     m = trimesh.Trimesh(v2, f2, process=False)
     assert m.is_watertight and m.is_winding_consistent
     assert (m.volume < 0) if flip else (m.volume > 0)
-    assert M._is_closed(f2)
+    assert is_closed(f2)
     # frames: (N, V, 3) -> (N, V+1, 3), same faces
     vn = np.stack([verts, verts * 2.0])
-    vn2, fn2 = M.seal_wrist(vn, f_open, ring)
+    vn2, fn2 = seal_wrist(vn, f_open, ring)
     assert vn2.shape == (2, len(verts) + 1, 3) and np.array_equal(fn2, f2)
     assert np.allclose(vn2[1, -1], 2.0 * verts[ring].mean(axis=0))
 
@@ -108,7 +128,7 @@ def test_seal_wrist_closes_a_hole(vid, k, flip):
 def test_seal_wrist_rejects_a_non_hole():
     s = trimesh.creation.icosphere(subdivisions=1)
     with pytest.raises(ValueError):
-        M.seal_wrist(np.asarray(s.vertices), np.asarray(s.faces), ring=(0, 1, 2, 3))
+        seal_wrist(np.asarray(s.vertices), np.asarray(s.faces), ring=(0, 1, 2, 3))
 
 
 def test_seal_wrist_on_the_synthetic_hand():
@@ -119,11 +139,11 @@ def test_seal_wrist_on_the_synthetic_hand():
 
     arr = hand_model.build_hand_arrays("right", seed=0)
     v, f = np.asarray(arr["v_template"]), np.asarray(arr["f"])
-    v2, f2 = M.seal_wrist(v, f)
+    v2, f2 = seal_wrist(v, f)
     assert v2.shape == (779, 3) and f2.shape == (1554, 3)
     m = trimesh.Trimesh(v2, f2, process=False)
     assert m.is_watertight and m.is_winding_consistent and m.volume > 0
-    vl, fl = M.seal_wrist(mirror_points(v), mirror_faces(f))  # left hand convention
+    vl, fl = seal_wrist(mirror_points(v), mirror_faces(f))  # left hand convention
     ml = trimesh.Trimesh(vl, fl, process=False)
     assert ml.is_watertight and ml.is_winding_consistent and ml.volume > 0
 
@@ -134,7 +154,7 @@ def test_seal_wrist_on_the_synthetic_hand():
 def test_aligned_box_voxel_count_is_exact():
     # faces on lattice planes: the tie rule counts each boundary point on one side only
     v, f = box((0.04, 0.04, 0.02))
-    c = M.object_voxel_centres(v, f, PITCH)
+    c = object_voxel_centres(v, f, PITCH)
     assert len(c) == 20 * 20 * 10
     assert np.allclose(c / PITCH, np.rint(c / PITCH))
     assert not c.flags.writeable
@@ -148,9 +168,9 @@ def test_voxel_centres_equal_winding_number_on_the_lattice(shape):
         t = trimesh.creation.torus(0.012, 0.005, major_sections=24, minor_sections=12)
         rot = Rotation.from_euler("xyz", [0.3, 0.2, 0.1]).as_matrix()
         v, f = np.asarray(t.vertices) @ rot + [0.0004, 0.0002, -0.0009], np.asarray(t.faces)
-    c = M.object_voxel_centres(v, f, PITCH)
+    c = object_voxel_centres(v, f, PITCH)
     grid = lattice_box(v.min(axis=0), v.max(axis=0))
-    inside = grid[M.winding_number(grid, v, f) > 0.5]
+    inside = grid[winding_number(grid, v, f) > 0.5]
     assert len(c) > 50
     key = lambda a: set(map(tuple, np.rint(a / PITCH).astype(int)))  # noqa: E731
     assert key(c) == key(inside)
@@ -171,22 +191,22 @@ def test_points_inside_equals_winding_number(shape):
     special = np.concatenate([v, (tri[:, 0] + tri[:, 1]) / 2]) * [1, 1, 0] + [0, 0, 1]
     special[:, 2] = rng.uniform(-0.03, 0.03, len(special))
     pts = np.concatenate([pts, special])
-    wn = M.winding_number(pts, v, f)
-    clear = np.abs(M.signed_distance_to_mesh(pts, v, f)) > 1e-9  # not on the surface
-    inside = M.points_inside(pts, v, f)
+    wn = winding_number(pts, v, f)
+    clear = np.abs(signed_distance_to_mesh(pts, v, f)) > 1e-9  # not on the surface
+    inside = points_inside(pts, v, f)
     assert np.array_equal(inside[clear], wn[clear] > 0.5)
-    assert np.array_equal(M.points_inside(pts, v, f[:, ::-1]), inside)  # any orientation
-    assert M.points_inside(pts.reshape(-1, 1, 3), v, f).shape == (len(pts), 1)
+    assert np.array_equal(points_inside(pts, v, f[:, ::-1]), inside)  # any orientation
+    assert points_inside(pts.reshape(-1, 1, 3), v, f).shape == (len(pts), 1)
 
 
 def test_open_object_mesh_falls_back_to_the_winding_number():
     v, f = icosphere(0.012, centre=(0.0003, -0.0007, 0.0011), subdivisions=3)
-    closed = M.object_voxel_centres(v, f, PITCH)
+    closed = object_voxel_centres(v, f, PITCH)
     # drop the faces around the top vertex: columns through the hole are unbalanced
     top = np.argmax(v[:, 2])
     f_open = f[~np.any(f == top, axis=1)]
     with pytest.warns(RuntimeWarning, match="not closed"):
-        opened = M.object_voxel_centres(v, f_open, PITCH)
+        opened = object_voxel_centres(v, f_open, PITCH)
     assert np.array_equal(opened, closed)
 
 
@@ -254,7 +274,7 @@ def test_batched_iv_reuses_posed_centres():
     hand_local = hv0[None] + rng.uniform(-0.015, 0.015, size=(n, 1, 3))
     hand_local[-1] += 0.2  # far away: 0
     hand_world = pose_points(hand_local, R, t)
-    cen = M.object_voxel_centres(ov, of, PITCH)
+    cen = object_voxel_centres(ov, of, PITCH)
     grid = M.intersection_volumes(hand_world, hf, (cen, R, t), pitch=PITCH)
     single = [M.intersection_volume(hl, hf, ov, of, PITCH) for hl in to_local(hand_world, R, t)]
     wind = M.intersection_volumes(hand_world, hf, (cen, R, t), pitch=PITCH, method="winding")
@@ -277,9 +297,9 @@ def test_signed_distance_matches_brute_force_and_trimesh():
     tor = trimesh.creation.torus(0.03, 0.01, major_sections=24, minor_sections=12)
     v, f = np.asarray(tor.vertices), np.asarray(tor.faces)
     pts = rng.uniform(-0.05, 0.05, size=(150, 3)) * [1, 1, 0.5]
-    sd = M.signed_distance_to_mesh(pts, v, f)
+    sd = signed_distance_to_mesh(pts, v, f)
     assert np.allclose(np.abs(sd), brute_unsigned_distance(pts, v, f), rtol=0, atol=1e-12)
-    wn = M.winding_number(pts, v, f)
+    wn = winding_number(pts, v, f)
     assert np.array_equal(sd < 0, wn > 0.5)
     ts = trimesh.proximity.signed_distance(tor, pts)  # trimesh: positive inside
     assert np.array_equal(np.sign(sd), -np.sign(ts))
@@ -287,7 +307,7 @@ def test_signed_distance_matches_brute_force_and_trimesh():
     assert np.all(np.abs(sd) <= np.abs(ts) + 1e-12)
     assert np.allclose(sd, -ts, atol=2e-5)
     # shapes: (..., 3) -> (...)
-    assert M.signed_distance_to_mesh(pts.reshape(3, 50, 3), v, f).shape == (3, 50)
+    assert signed_distance_to_mesh(pts.reshape(3, 50, 3), v, f).shape == (3, 50)
 
 
 def test_signed_distance_box_and_sphere_closed_forms():
@@ -296,7 +316,7 @@ def test_signed_distance_box_and_sphere_closed_forms():
     pts = rng.uniform(-0.08, 0.08, size=(300, 3))
     q = np.abs(pts) - 0.05  # box SDF
     exact = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
-    assert np.allclose(M.signed_distance_to_mesh(pts, v, f), exact, atol=1e-12)
+    assert np.allclose(signed_distance_to_mesh(pts, v, f), exact, atol=1e-12)
     r = 0.05
     vs, fs = icosphere(r, subdivisions=4)
     pts = rng.normal(size=(300, 3))
@@ -305,7 +325,7 @@ def test_signed_distance_box_and_sphere_closed_forms():
     tri = vs[fs]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     r_in = np.min(np.abs(np.einsum("fi,fi->f", tri[:, 0], n)) / np.linalg.norm(n, axis=1))
-    sd = M.signed_distance_to_mesh(pts, vs, fs)
+    sd = signed_distance_to_mesh(pts, vs, fs)
     assert np.all(np.abs(sd - (np.linalg.norm(pts, axis=1) - r)) <= (r - r_in) + 1e-12)
 
 
@@ -332,7 +352,7 @@ def test_contact_sets_and_iou_by_hand():
             [+5, -5, +5, +5, +2.5, +5],
             [-1, +5, +5, -5, +5, +5]]
     pred, gt = _points_at_top_face(pred_d), _points_at_top_face(gt_d)
-    assert np.allclose(M.signed_distance_to_mesh(pred, v, f), np.asarray(pred_d) / 1000)
+    assert np.allclose(signed_distance_to_mesh(pred, v, f), np.asarray(pred_d) / 1000)
     pm = M.contact_masks(pred, v, f, 0.002)
     gm = M.contact_masks(gt, v, f, 0.002)
     assert pm.tolist() == [[True, True, False, True, False, True], [False] * 6, [True] * 6]
