@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .cache import BoundedCache
 from .geometry import to_local
 from .nearest import ObjectIndex, query_nearest, spatial_order  # noqa: F401  (re-exported)
 
@@ -23,13 +24,11 @@ def object_tree(points: np.ndarray) -> ObjectIndex:
 
 def object_trees(points):
     """``tree_of(o)``: the :func:`object_tree` of ``points[o]`` (e.g. a store's ``objects/points``),
-    built the first time entry ``o`` is asked for and kept."""
-    trees: dict[int, ObjectIndex] = {}
+    built the first time entry ``o`` is asked for and kept (one per entry of ``points``)."""
+    trees = BoundedCache(max(1, np.shape(points)[0]))
 
     def tree_of(o: int) -> ObjectIndex:
-        if o not in trees:
-            trees[o] = object_tree(points[o])
-        return trees[o]
+        return trees.get(o, lambda: object_tree(points[o]))
 
     return tree_of
 

@@ -29,6 +29,8 @@ import hashlib
 import numpy as np
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
+from .cache import BoundedCache
+
 
 def _spread_bits(x: np.ndarray) -> np.ndarray:
     x = (x | (x << np.uint64(16))) & np.uint64(0x030000FF)
@@ -85,8 +87,7 @@ def delaunay_graph(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     return indptr.astype(np.int64), neighbours.astype(np.int64)
 
 
-_GRAPHS: dict[bytes, tuple[np.ndarray, np.ndarray] | None] = {}
-_GRAPHS_KEPT = 64  # ~1 MB each for 8,000 points
+_GRAPHS = BoundedCache(64)  # ~1 MB each for 8,000 points
 
 
 def _graph_key(points: np.ndarray) -> bytes:
@@ -95,15 +96,10 @@ def _graph_key(points: np.ndarray) -> bytes:
 
 
 def shared_delaunay_graph(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """:func:`delaunay_graph`, kept per process for the last objects asked for. An object and
-    its mirror (x -> -x, the left-hand entries of a store) share one triangulation."""
+    """:func:`delaunay_graph`, kept per process for the 64 objects asked for most recently. An
+    object and its mirror (x -> -x, the left-hand entries of a store) share one triangulation."""
     p = np.ascontiguousarray(points, dtype=np.float64)
-    key = _graph_key(p)
-    if key not in _GRAPHS:
-        if len(_GRAPHS) >= _GRAPHS_KEPT:
-            _GRAPHS.pop(next(iter(_GRAPHS)))
-        _GRAPHS[key] = delaunay_graph(p)
-    return _GRAPHS[key]
+    return _GRAPHS.get(_graph_key(p), lambda: delaunay_graph(p))
 
 
 def _compile():

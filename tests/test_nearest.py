@@ -101,3 +101,15 @@ def test_an_object_and_its_mirror_share_one_triangulation():
     pts = surface("torus", 600)
     assert shared_delaunay_graph(pts) is shared_delaunay_graph(pts * np.array([-1.0, 1.0, 1.0]))
     assert shared_delaunay_graph(pts) is not shared_delaunay_graph(pts + 1.0)
+
+
+def test_object_trees_builds_each_entry_once():
+    from hoidata.features import object_trees
+
+    pts = np.stack([surface("torus", 300), surface("torus", 300) + 1.0])
+    tree_of = object_trees(pts)
+    a = tree_of(0)
+    assert tree_of(0) is a and tree_of(np.int64(0)) is a
+    b = tree_of(1)
+    assert b is not a and tree_of(0) is a
+    np.testing.assert_array_equal(b.data, pts[1].astype(np.float64))
