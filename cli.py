@@ -226,13 +226,91 @@ def renamed(old: str, new: str):
     return decorate
 
 
+class CommaList(click.ParamType):
+    """A comma-separated list: ``"a, b"`` -> ``["a", "b"]`` (items stripped; ``""`` -> ``[]``).
+
+    ``item=int``: each item an integer, else click's usage error ``'1,x': comma-separated
+    integers``. ``nonempty``: what an item is (``"view name"``); an empty item (``"a,"``) is
+    then a usage error naming it, else it is kept as ``""`` for the command to refuse.
+    """
+
+    name = "text"  # the metavar in --help, as a plain text option's
+
+    def __init__(self, item: type = str, nonempty: str | None = None):
+        if item not in (str, int):
+            raise TypeError(f"CommaList items are str or int, not {item!r}")
+        self.item, self.nonempty = item, nonempty
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, list):  # converted already (a default, a renamed option's value)
+            return value
+        items = [v.strip() for v in value.split(",")] if value else []
+        if self.nonempty and any(not v for v in items):
+            self.fail(f"{value!r}: an empty {self.nonempty}", param, ctx)
+        if self.item is str:
+            return items
+        try:
+            return [int(v) for v in items]
+        except ValueError:
+            self.fail(f"{value!r}: comma-separated integers", param, ctx)
+
+    def __repr__(self) -> str:
+        return f"CommaList({self.item.__name__})"
+
+
+#: the type of a repeatable --view: each value a view or a comma-separated list of them
+VIEWS = CommaList(nonempty="view name")
+
+
 def _view_list(values) -> list[str]:
-    """The views of a repeatable ``--view`` (each may also be a comma-separated list), in order;
-    an empty name is a usage error."""
-    views = [v.strip() for value in values for v in value.split(",")]
-    if any(not v for v in views):
-        raise click.BadParameter(f"{','.join(values)!r}: an empty view name", param_hint="--view")
-    return views
+    """The views of a repeatable ``--view`` (type :data:`VIEWS`), in order."""
+    return [v for value in values for v in value]
+
+
+def _silent(*args, **kwargs) -> None:
+    """The ``log`` of a --quiet command."""
+
+
+def _to_stderr(message: str) -> None:
+    """The ``log`` of a command: one line on ``sys.stderr`` as it is at call time (rich's bar
+    replaces it while it runs, so the line prints above the bar)."""
+    click.echo(message, file=sys.stderr)
+
+
+def quiet_option(help: str = "No progress bar."):
+    """Add ``--quiet`` to a command (put it where --quiet goes in the option list). The command
+    receives ``show_progress`` instead of ``quiet``: ``False`` with --quiet, else ``None`` (a bar
+    when stderr is a terminal); a command with a ``log`` parameter also receives ``log``: the
+    lines on stderr, nothing with --quiet."""
+    import functools
+    import inspect
+
+    def decorate(f):
+        takes_log = "log" in inspect.signature(f).parameters
+
+        @functools.wraps(f)
+        def run(*args, quiet: bool, **kwargs):
+            kwargs["show_progress"] = False if quiet else None
+            if takes_log:
+                kwargs["log"] = _silent if quiet else _to_stderr
+            return f(*args, **kwargs)
+
+        return click.option("--quiet", is_flag=True, help=help)(run)
+
+    return decorate
+
+
+def resume_or_overwrite(f):
+    """A command's ``--resume`` and ``--overwrite`` both given: a usage error, before it runs."""
+    import functools
+
+    @functools.wraps(f)
+    def run(*args, **kwargs):
+        if kwargs.get("resume") and kwargs.get("overwrite"):
+            raise click.UsageError("--resume and --overwrite exclude each other")
+        return f(*args, **kwargs)
+
+    return run
 
 
 @click.group(name="hoi", cls=HoiGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -384,35 +462,60 @@ def _echo_prepared(out: str, summary: dict) -> None:
         click.echo(f"  skipped: {f}")
 
 
+def _prepare_options(*, mano_help: str, step: int, step_max: int, step_help: str, distance_help: str,
+                     split_file_help: str, after_mano=(), after_step=(), after_split_file=()):
+    """The options `prepare grab` and `prepare ho3d` share, in their --help order; each
+    command's own options go in the slots after --mano, --step and --split-file."""
+    options = [
+        click.option("--mano", required=True, type=click.Path(), help=mano_help),
+        *after_mano,
+        click.option("--out", required=True, type=click.Path(), help="Store to write (NAME.zarr)."),
+        click.option("--step", default=step, show_default=True, type=click.IntRange(1, step_max), help=step_help),
+        *after_step,
+        click.option("--max-distance", default=0.15, show_default=True, type=FiniteFloat(0, None, min_open=True),
+                     help=distance_help),
+        click.option("--points", default=8000, show_default=True, type=click.IntRange(16, 1_000_000),
+                     help="Object surface samples per object."),
+        click.option("--window", default=30, show_default=True, type=click.IntRange(1, 10_000),
+                     help="Window length (frames)."),
+        click.option("--stride", default=15, show_default=True, type=click.IntRange(1, 10_000),
+                     help="Window stride (frames)."),
+        click.option("--split-file", "splits_file", default=None, type=click.Path(), help=split_file_help),
+        *after_split_file,
+        click.option("--seed", default=0, show_default=True, type=int, help="Seed of the object surface sampling."),
+        click.option("--chunk", default=256, show_default=True, type=click.IntRange(1, 1 << 20),
+                     help="Frames per Zarr chunk of every per-frame array."),
+        _parallel_options,
+        click.option("--resume", is_flag=True, help="Finish an interrupted run (same options) instead of refusing."),
+        click.option("--overwrite", is_flag=True, help="Replace an existing store."),
+        click.option("--skip-bad", is_flag=True, help="Skip (and list in the store's attrs) sequences with bad input."),
+        quiet_option(),
+        resume_or_overwrite,
+    ]
+
+    def decorate(f):
+        for option in reversed(options):
+            f = option(f)
+        return f
+
+    return decorate
+
+
 @prepare.command("grab")
 @renamed("--splits", "--split-file")
 @click.argument("root", type=click.Path())
-@click.option("--mano", required=True, type=click.Path(),
-              help="MANO model: a file, a folder with MANO_RIGHT.pkl/MANO_LEFT.pkl, or a folder with mano/.")
-@click.option("--out", required=True, type=click.Path(), help="Store to write (NAME.zarr).")
-@click.option("--step", default=4, show_default=True, type=click.IntRange(1, 120),
-              help="Keep every STEP-th source frame (120 fps -> 30 fps).")
-@click.option("--hands", default="both", show_default=True, type=click.Choice(["both", "right", "left"]),
-              help="Hands to extract; left hands are mirrored (x -> -x) to the right-hand convention.")
-@click.option("--max-distance", default=0.15, show_default=True, type=FiniteFloat(0, None, min_open=True),
-              help="Drop frames whose wrist centre is farther than this from the object (metres).")
-@click.option("--points", default=8000, show_default=True, type=click.IntRange(16, 1_000_000),
-              help="Object surface samples per object.")
-@click.option("--window", default=30, show_default=True, type=click.IntRange(1, 10_000), help="Window length (frames).")
-@click.option("--stride", default=15, show_default=True, type=click.IntRange(1, 10_000), help="Window stride (frames).")
-@click.option("--split-file", "splits_file", default=None, type=click.Path(),
-              help="JSON file mapping split -> object names (default: the TOCH/GRAB split by object).")
-@click.option("--subjects", default=None, help="Comma-separated subjects to include, e.g. s1,s2 (default: all).")
-@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the object surface sampling.")
-@click.option("--chunk", default=256, show_default=True, type=click.IntRange(1, 1 << 20),
-              help="Frames per Zarr chunk of every per-frame array.")
-@_parallel_options
-@click.option("--resume", is_flag=True, help="Finish an interrupted run (same options) instead of refusing.")
-@click.option("--overwrite", is_flag=True, help="Replace an existing store.")
-@click.option("--skip-bad", is_flag=True, help="Skip (and list in the store's attrs) sequences with bad input.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@_prepare_options(
+    mano_help="MANO model: a file, a folder with MANO_RIGHT.pkl/MANO_LEFT.pkl, or a folder with mano/.",
+    step=4, step_max=120, step_help="Keep every STEP-th source frame (120 fps -> 30 fps).",
+    distance_help="Drop frames whose wrist centre is farther than this from the object (metres).",
+    split_file_help="JSON file mapping split -> object names (default: the TOCH/GRAB split by object).",
+    after_step=[click.option("--hands", default="both", show_default=True,
+                             type=click.Choice(["both", "right", "left"]),
+                             help="Hands to extract; left hands are mirrored (x -> -x) to the right-hand convention.")],
+    after_split_file=[click.option("--subjects", default=None, type=CommaList(),
+                                   help="Comma-separated subjects to include, e.g. s1,s2 (default: all).")])
 def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window, stride, splits_file, subjects,
-                     seed, chunk, workers, scheduler, resume, overwrite, skip_bad, quiet):
+                     seed, chunk, workers, scheduler, resume, overwrite, skip_bad, show_progress, log):
     """Convert the GRAB root ROOT (holding grab/ and tools/, or ROOT/grab) into a store.
 
     \b
@@ -430,49 +533,36 @@ def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window,
     """
     from pipelines.prepare import PrepareParams, load_splits, prepare_grab
 
-    if resume and overwrite:
-        raise click.UsageError("--resume and --overwrite exclude each other")
     params = PrepareParams(step=step, hands=hands, max_distance=max_distance, points=points, window=window,
-                           stride=stride, splits=load_splits(splits_file),
-                           subjects=tuple(s.strip() for s in subjects.split(",")) if subjects else (),
+                           stride=stride, splits=load_splits(splits_file), subjects=tuple(subjects or ()),
                            seed=seed, chunk=chunk, skip_bad=skip_bad)
-    log = (lambda *a, **k: None) if quiet else (lambda msg: click.echo(msg, err=True))
     summary = prepare_grab(root, mano, out, params=params, workers=workers, scheduler=scheduler, resume=resume,
-                           overwrite=overwrite, show_progress=False if quiet else None, log=log)
+                           overwrite=overwrite, show_progress=show_progress, log=log)
     _echo_prepared(out, summary)
 
 
 @prepare.command("ho3d")
 @renamed("--splits", "--split-file")
 @click.argument("root", type=click.Path())
-@click.option("--mano", required=True, type=click.Path(), help="MANO model (MANO_RIGHT.pkl, or its folder).")
-@click.option("--models", required=True, type=click.Path(), help="YCB models folder: <objName>/textured_simple.obj.")
-@click.option("--out", required=True, type=click.Path(), help="Store to write (NAME.zarr).")
-@click.option("--step", default=1, show_default=True, type=click.IntRange(1, 100), help="Keep every STEP-th frame id.")
-@click.option("--fps", default=30.0, show_default=True, type=FiniteFloat(0, B.FPS_MAX, min_open=True),
-              help="Source frame rate recorded in the store.")
-@click.option("--max-distance", default=0.15, show_default=True, type=FiniteFloat(0, None, min_open=True),
-              help="Drop frames whose wrist centre (evaluation split: the root joint) is farther than this "
-                   "from the object (metres).")
-@click.option("--points", default=8000, show_default=True, type=click.IntRange(16, 1_000_000))
-@click.option("--window", default=30, show_default=True, type=click.IntRange(1, 10_000))
-@click.option("--stride", default=15, show_default=True, type=click.IntRange(1, 10_000))
-@click.option("--split-file", "splits_file", default=None, type=click.Path(),
-              help="JSON file mapping split -> sequence names (default: by sequence prefix, see docs/formats.md).")
-@click.option("--include-evaluation", is_flag=True,
-              help="Also write the split 'evaluation': HO3D's evaluation set (evaluation.txt) with object poses, "
-                   "the hand's root joint and bounding box, clips and windows, but no hand ground truth; import "
-                   "a tracker's output into it with `hoi refine --tracker ... --split evaluation`. The GT "
-                   "splits are unchanged.")
-@click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--chunk", default=256, show_default=True, type=click.IntRange(1, 1 << 20))
-@_parallel_options
-@click.option("--resume", is_flag=True, help="Finish an interrupted run (same options).")
-@click.option("--overwrite", is_flag=True, help="Replace an existing store.")
-@click.option("--skip-bad", is_flag=True, help="Skip (and list) sequences with bad input.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@_prepare_options(
+    mano_help="MANO model (MANO_RIGHT.pkl, or its folder).",
+    step=1, step_max=100, step_help="Keep every STEP-th frame id.",
+    distance_help="Drop frames whose wrist centre (evaluation split: the root joint) is farther than this "
+                  "from the object (metres).",
+    split_file_help="JSON file mapping split -> sequence names (default: by sequence prefix, see docs/formats.md).",
+    after_mano=[click.option("--models", required=True, type=click.Path(),
+                             help="YCB models folder: <objName>/textured_simple.obj.")],
+    after_step=[click.option("--fps", default=30.0, show_default=True, type=FiniteFloat(0, B.FPS_MAX, min_open=True),
+                             help="Source frame rate recorded in the store.")],
+    after_split_file=[click.option(
+        "--include-evaluation", is_flag=True,
+        help="Also write the split 'evaluation': HO3D's evaluation set (evaluation.txt) with object poses, "
+             "the hand's root joint and bounding box, clips and windows, but no hand ground truth; import "
+             "a tracker's output into it with `hoi refine --tracker ... --split evaluation`. The GT "
+             "splits are unchanged.")])
 def prepare_ho3d_cmd(root, mano, models, out, step, fps, max_distance, points, window, stride, splits_file,
-                     include_evaluation, seed, chunk, workers, scheduler, resume, overwrite, skip_bad, quiet):
+                     include_evaluation, seed, chunk, workers, scheduler, resume, overwrite, skip_bad, show_progress,
+                     log):
     """Convert the HO3D root ROOT (train/, train.txt) into a store with the same contract and
     stages as GRAB: frames listed in train.txt and annotated, MANO with the full pose and
     betas, objects posed from HO3D's column convention (stored rotation = R^T), the distance
@@ -488,7 +578,7 @@ def prepare_ho3d_cmd(root, mano, models, out, step, fps, max_distance, points, w
       hoi synth ho3d data/ho3d-synth --frames 300
       hoi prepare ho3d data/ho3d-synth --mano data/ho3d-synth/mano --models data/ho3d-synth/models --out data/ho3d.zarr
     With the evaluation set, then a tracker's output refined (one npz per sequence; docs/formats.md
-  has a runnable example that writes a stand-in tracker_out/ from the store):
+    has a runnable example that writes a stand-in tracker_out/ from the store):
       hoi prepare ho3d data/ho3d-synth --mano data/ho3d-synth/mano --models data/ho3d-synth/models \\
           --out data/ho3d-eval.zarr --include-evaluation
       hoi refine data/ho3d-eval.zarr --tracker tracker_out/ --split evaluation --name mytracker
@@ -497,14 +587,11 @@ def prepare_ho3d_cmd(root, mano, models, out, step, fps, max_distance, points, w
     """
     from pipelines.prepare import PrepareParams, load_splits, prepare_ho3d
 
-    if resume and overwrite:
-        raise click.UsageError("--resume and --overwrite exclude each other")
     params = PrepareParams(step=step, hands="right", max_distance=max_distance, points=points, window=window,
                            stride=stride, splits=load_splits(splits_file, "sequence"), seed=seed, chunk=chunk,
                            skip_bad=skip_bad, include_evaluation=include_evaluation)
-    log = (lambda *a, **k: None) if quiet else (lambda msg: click.echo(msg, err=True))
     summary = prepare_ho3d(root, mano, models, out, params=params, fps=fps, workers=workers, scheduler=scheduler,
-                           resume=resume, overwrite=overwrite, show_progress=False if quiet else None, log=log)
+                           resume=resume, overwrite=overwrite, show_progress=show_progress, log=log)
     _echo_prepared(out, summary)
 
 
@@ -524,15 +611,17 @@ def prepare_ho3d_cmd(root, mano, models, out, step, fps, max_distance, points, w
 @click.option("--name", default=None, help="View name: perturbed/NAME (default: the mode).")
 @click.option("--seed", default=0, show_default=True, type=int,
               help="Noise seed; a frame's noise depends only on (seed, split, frame index).")
-@click.option("--splits", default=None, help="Comma-separated splits (default: every split with hand ground truth).")
+@click.option("--splits", default=None, type=CommaList(),
+              help="Comma-separated splits (default: every split with hand ground truth).")
 @click.option("--mano", default=None, type=click.Path(),
               help="MANO model (default: the files recorded when the store was prepared; sha256 must match).")
 @_parallel_options
 @click.option("--resume", is_flag=True, help="Finish an interrupted run of the same view and options.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing view of that name.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@quiet_option()
+@resume_or_overwrite
 def perturb_cmd(store, mode, sigma_trans, sigma_rot, sigma_pose, name, seed, splits, mano, workers, scheduler,
-                resume, overwrite, quiet):
+                resume, overwrite, show_progress):
     """Add a perturbed view STORE/<split>/perturbed/NAME: i.i.d. Gaussian noise per frame on the
     MANO parameters of the clean hand, then MANO forward (left hands mirrored like the clean
     view) and the closest-point features the network reads.
@@ -545,13 +634,10 @@ def perturb_cmd(store, mode, sigma_trans, sigma_rot, sigma_pose, name, seed, spl
     from hoidata.perturb import mode_sigmas
     from pipelines.perturb import perturb_store
 
-    if resume and overwrite:
-        raise click.UsageError("--resume and --overwrite exclude each other")
     sig = mode_sigmas(mode, sigma_trans, sigma_rot, sigma_pose)
-    summary = perturb_store(store, mode=mode, sigmas=sig, name=name, seed=seed,
-                            splits=[s.strip() for s in splits.split(",")] if splits else None, mano=mano,
+    summary = perturb_store(store, mode=mode, sigmas=sig, name=name, seed=seed, splits=splits or None, mano=mano,
                             workers=workers, scheduler=scheduler, resume=resume, overwrite=overwrite,
-                            show_progress=False if quiet else None)
+                            show_progress=show_progress)
     click.echo(f"wrote {summary['view']} (trans {sig.trans} m, rot {sig.rot} rad, pose {sig.pose}, seed {seed})")
     for split, n in summary["splits"].items():
         click.echo(f"  {split:<5} {n:>7} frames")
@@ -563,10 +649,10 @@ def perturb_cmd(store, mode, sigma_trans, sigma_rot, sigma_pose, name, seed, spl
 @click.option("--anchor", default="closest-vertex", show_default=True,
               type=click.Choice(["closest-vertex", "object-center", "bbox-corners"]),
               help="The paper's Tab. 3 anchors: nearest object point, object centre, or the 8 bounding-box corners.")
-@click.option("--splits", default=None,
+@click.option("--splits", default=None, type=CommaList(),
               help="Comma-separated splits (default: every split holding VIEW; clean: every split with ground truth).")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
-def features_cmd(store, view, anchor, splits, quiet):
+@quiet_option()
+def features_cmd(store, view, anchor, splits, show_progress):
     """(Re)compute the hand-centric features of VIEW with another anchor into
     features/<anchor>_offset (closest-vertex recomputes features/closest_offset and _index).
 
@@ -576,9 +662,7 @@ def features_cmd(store, view, anchor, splits, quiet):
     """
     from pipelines.features import compute_features
 
-    out = compute_features(store, view=view, anchor=anchor,
-                           splits=[s.strip() for s in splits.split(",")] if splits else None,
-                           show_progress=False if quiet else None)
+    out = compute_features(store, view=view, anchor=anchor, splits=splits or None, show_progress=show_progress)
     click.echo(f"wrote {out['array']} of view {view} in {', '.join(out['splits'])}")
 
 
@@ -599,10 +683,11 @@ def features_cmd(store, view, anchor, splits, quiet):
               help="Savitzky-Golay polynomial order.")
 @click.option("--frame", default="world", show_default=True, type=click.Choice(["world", "object"]),
               help="Smooth world coordinates, or each frame in the object's own frame (posed back after).")
-@click.option("--splits", default=None, help="Comma-separated splits (default: every split with hand ground truth).")
+@click.option("--splits", default=None, type=CommaList(),
+              help="Comma-separated splits (default: every split with hand ground truth).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing prediction view of that name.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
-def baseline_cmd(store, view, method, name, sigma, window, polyorder, frame, splits, overwrite, quiet):
+@quiet_option()
+def baseline_cmd(store, view, method, name, sigma, window, polyorder, frame, splits, overwrite, show_progress):
     """Smooth VIEW along time inside each clip (never across clips) into predictions/NAME:
     the non-learned floor a refiner must beat.
 
@@ -613,10 +698,9 @@ def baseline_cmd(store, view, method, name, sigma, window, polyorder, frame, spl
     """
     from pipelines.baseline import run_baseline
 
-    out = run_baseline(store, view=view, method=method, name=name,
-                       splits=[s.strip() for s in splits.split(",")] if splits else None, sigma=sigma,
+    out = run_baseline(store, view=view, method=method, name=name, splits=splits or None, sigma=sigma,
                        window=window, polyorder=polyorder, frame=frame, overwrite=overwrite,
-                       show_progress=False if quiet else None)
+                       show_progress=show_progress)
     click.echo(f"wrote {out['view']} ({method}) in {', '.join(out['splits'])}")
 
 
@@ -624,7 +708,7 @@ def baseline_cmd(store, view, method, name, sigma, window, polyorder, frame, spl
 @renamed("--pred", "--view")
 @click.argument("store", type=click.Path())
 @click.option("--split", default="test", show_default=True, help="Split to evaluate.")
-@click.option("--view", "views", multiple=True,
+@click.option("--view", "views", multiple=True, type=VIEWS,
               help="A view to compare with the clean view (repeatable, or comma-separated; default: every view "
                    "of the split).")
 @click.option("--frames-sample", default=None, type=click.IntRange(1, None),
@@ -633,8 +717,8 @@ def baseline_cmd(store, view, method, name, sigma, window, polyorder, frame, spl
 @click.option("--mano", default=None, type=click.Path(), help="MANO model (for the hand faces; default: as recorded).")
 @_parallel_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object per view instead of the table.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
-def eval_cmd(store, split, views, frames_sample, seed, mano, workers, scheduler, as_json, quiet):
+@quiet_option()
+def eval_cmd(store, split, views, frames_sample, seed, mano, workers, scheduler, as_json, show_progress):
     """Compare views of SPLIT with its clean view: MPJPE and MPVPE (mm, unaligned, world frame),
     IV (cm^3, object voxelised solid at 2 mm inside the wrist-sealed hand), C-IoU (%, contact =
     signed distance within +-2 mm), PD (mm, deepest hand vertex inside the object) and the
@@ -648,7 +732,7 @@ def eval_cmd(store, split, views, frames_sample, seed, mano, workers, scheduler,
 
     res = evaluate_store(store, split=split, views=_view_list(views) or None, frames_sample=frames_sample, seed=seed,
                          mano=mano, workers=0 if workers is None and scheduler is None else workers,
-                         scheduler=scheduler, show_progress=False if quiet else None)
+                         scheduler=scheduler, show_progress=show_progress)
     if as_json:
         click.echo(json.dumps({"split": res["split"], "frames_geometric": res["frames_geometric"],
                                "sampled": res["sampled"], "views": res["views"]}, indent=2))
@@ -696,10 +780,11 @@ def eval_cmd(store, split, views, frames_sample, seed, mano, workers, scheduler,
 @click.option("--overwrite", is_flag=True,
               help="Replace the previous hoi run in RUN (its config.json, log.jsonl, last.pt, best.pt); a folder "
                    "hoi did not write is refused even so.")
-@click.option("--quiet", is_flag=True, help="No progress display.")
+@quiet_option("No progress display.")
+@resume_or_overwrite
 def train_cmd(store, view, out, train_split, val_split, model_name, preset, config_file, spatial, temporal, anchor, steps, epochs,
               batch_size, lr, weight_decay, device, amp, workers, seed, val_every, log_every, resume, overwrite,
-              quiet):
+              show_progress):
     """Train a refiner on STORE: windows of VIEW (input) against the clean view (target).
 
     \b
@@ -725,9 +810,7 @@ def train_cmd(store, view, out, train_split, val_split, model_name, preset, conf
                       epochs=epochs, batch_size=batch_size, lr=lr,
                       weight_decay=weight_decay, device=device, amp=amp, workers=workers, seed=seed,
                       val_every=val_every, log_every=log_every)
-    if resume and overwrite:
-        raise click.UsageError("--resume and --overwrite exclude each other")
-    res = train(cfg, resume=resume, overwrite=overwrite, show_progress=False if quiet else None,
+    res = train(cfg, resume=resume, overwrite=overwrite, show_progress=show_progress,
                 log=lambda m: click.echo(m, err=True))
     click.echo(f"run {res['out']}: step {res['step']}, best val MPJPE {res['best_val_mpjpe_mm']:.2f} mm")
 
@@ -755,9 +838,10 @@ def train_cmd(store, view, out, train_split, val_split, model_name, preset, conf
 @click.option("--mano", default=None, type=click.Path(), help="MANO model (default: as recorded in the store).")
 @click.option("--overwrite", is_flag=True, help="Replace existing prediction views of that name.")
 @click.option("--resume", is_flag=True, help="Finish an interrupted refine of the same views and options.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@quiet_option()
+@resume_or_overwrite
 def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterations, w_accel, w_pose_vel, stride,
-               batch_size, device, mano, overwrite, resume, quiet):
+               batch_size, device, mano, overwrite, resume, show_progress):
     """Refine VIEW of SPLIT with a trained model: overlapping windows over every clip
     (blended, clip ends covered), then MANO post-optimisation.
 
@@ -774,8 +858,6 @@ def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterati
     from hstnet.postopt import PostOptConfig
     from pipelines.refine import refine_store
 
-    if resume and overwrite:
-        raise click.UsageError("--resume and --overwrite exclude each other")
     if trackers:
         from pipelines.tracker import import_tracker
 
@@ -789,7 +871,7 @@ def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterati
     res = refine_store(store, checkpoint=checkpoint, view=view, split=split, name=name, post_opt=post_opt,
                        postopt=PostOptConfig(iterations=iterations, w_accel=w_accel, w_pose_vel=w_pose_vel),
                        stride=stride, batch_size=batch_size, device=device, mano=mano, overwrite=overwrite,
-                       resume=resume, show_progress=False if quiet else None)
+                       resume=resume, show_progress=show_progress)
     click.echo(f"wrote {res['view']}" + (f" and {res['coarse_view']}" if post_opt else "") + f" ({res['frames']} frames)")
     click.echo(f"  network {res['network_s_per_30_frames'] * 1000:.0f} ms per 30-frame window"
                + (f"; post-optimisation {res['post_opt_s_per_30_frames'] * 1000:.0f} ms per 30 frames, "
@@ -815,9 +897,9 @@ def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterati
                    "the split's clean hand) and reuse the perturbed ones on a rerun. Without it they are made "
                    "in a scratch store in the temp folder (TMPDIR) and removed, and STORE is only read.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-@click.option("--quiet", is_flag=True, help="No progress bar and no progress sentences (the table still prints).")
+@quiet_option("No progress bar and no progress sentences (the table still prints).")
 def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations, smoke, keep_views, as_json,
-               quiet):
+               show_progress, log):
     """Regenerate the layout of the paper's Table 1, 3, 4 or 5 on STORE: the seeded perturbed
     views, baselines and refined predictions it needs are made in a scratch store (a copy of
     the split's clean arrays, removed at the end; STORE may be an fsspec URL) unless
@@ -831,9 +913,7 @@ def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations
 
     res = report(store, table=int(table), checkpoints=list(checkpoints), split=split, seed=seed,
                  frames_sample=frames_sample, post_opt_iterations=iterations, smoke=smoke, keep_views=keep_views,
-                 show_progress=False if quiet else None,
-                 # sys.stderr at call time: rich's bar replaces it while it runs, so a sentence prints above the bar
-                 log=(lambda *a, **k: None) if quiet else (lambda m: click.echo(m, file=sys.stderr)))
+                 show_progress=show_progress, log=log)
     if as_json:
         click.echo(json.dumps([{"title": t["title"], "rows": {t["labels"].get(v, v): m for v, m in
                                                                t["result"]["views"].items()}} for t in res["tasks"]],
@@ -853,13 +933,14 @@ def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations
               help="A sequences/name of the split, e.g. s1/mug_drink_1 (hoi inspect STORE --sequences lists them).")
 @click.option("--hand", default=None, type=click.Choice(["right", "left"]),
               help="The sequence's hand (default: its only one; a sequence with both hands in the split needs it).")
-@click.option("--view", "views", multiple=True, default=("clean",), show_default=True,
+@click.option("--view", "views", multiple=True, default=("clean",), show_default=True, type=VIEWS,
               help="A view to show (repeatable, or comma-separated: clean,perturbed/balanced,predictions/hst).")
 @click.option("--out", required=True, type=click.Path(),
               help="FILE.html: an offline interactive page; FILE.png: a grid of chosen frames x views; "
                    "FILE.gif: an animation (offscreen renders, no display needed). An existing file is replaced "
                    "when it is of that format (a page of hoi show, a PNG, a GIF); never a link or a folder.")
-@click.option("--frames", default=None, help="PNG/GIF: comma-separated frame indices within the sequence (0-based).")
+@click.option("--frames", default=None, type=CommaList(int),
+              help="PNG/GIF: comma-separated frame indices within the sequence (0-based).")
 @click.option("--width", default=480, show_default=True, type=click.IntRange(64, 4096), help="PNG/GIF cell width.")
 @click.option("--height", default=360, show_default=True, type=click.IntRange(64, 4096), help="PNG/GIF cell height.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing --out file that is not of its format.")
@@ -885,11 +966,7 @@ def show_cmd(store, split, sequence, hand, views, out, frames, width, height, ov
         raise click.BadParameter("FILE.html, FILE.png or FILE.gif", param_hint="--out")
     from pipelines.show import show_sequence
 
-    try:
-        picked = [int(x) for x in frames.split(",")] if frames else None
-    except ValueError:
-        raise click.BadParameter(f"{frames!r}: comma-separated integers", param_hint="--frames") from None
-    res = show_sequence(store, split=split, sequence=sequence, hand=hand, views=view_list, out=out, frames=picked,
+    res = show_sequence(store, split=split, sequence=sequence, hand=hand, views=view_list, out=out, frames=frames or None,
                         width=width, height=height, overwrite=overwrite)
     click.echo(f"wrote {res['path']} ({res['bytes'] / 1e3:.0f} KB, {res['width']}x{res['height']}, "
                f"{res['image_frames']} image frame(s))")
@@ -983,10 +1060,11 @@ def validate_cmd(store, sample, seed):
               help="Mesh file format (PLY: binary).")
 @click.option("--out", required=True, type=click.Path(),
               help="Folder to write (new, empty, or a previous hoi export with --overwrite; never a link).")
-@click.option("--frames", default=None, help="Comma-separated frame indices within the sequence (0-based; default all).")
+@click.option("--frames", default=None, type=CommaList(int),
+              help="Comma-separated frame indices within the sequence (0-based; default all).")
 @click.option("--overwrite", is_flag=True, help="Replace a previous hoi export in --out (other files are kept).")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
-def export_cmd(store, split, sequence, hand, view, world, fmt, out, frames, overwrite, quiet):
+@quiet_option()
+def export_cmd(store, split, sequence, hand, view, world, fmt, out, frames, overwrite, show_progress):
     """Write one sequence as per-frame meshes for MeshLab, Blender or any mesh tool:
     OUT/hand_NNNNN.<fmt> (MANO, 778 vertices) and OUT/object_NNNNN.<fmt> (the posed object),
     metres, NNNNN the frame index within the sequence; OUT/export.json records the store,
@@ -1001,12 +1079,8 @@ def export_cmd(store, split, sequence, hand, view, world, fmt, out, frames, over
     """
     from pipelines.export import export_sequence
 
-    try:
-        picked = [int(x) for x in frames.split(",")] if frames else None
-    except ValueError:
-        raise click.BadParameter(f"{frames!r}: comma-separated integers", param_hint="--frames") from None
     res = export_sequence(store, split=split, sequence=sequence, hand=hand, view=view, world=world, fmt=fmt,
-                          out=out, frames=picked, overwrite=overwrite, show_progress=False if quiet else None)
+                          out=out, frames=frames or None, overwrite=overwrite, show_progress=show_progress)
     where = ", world frame" if world else ""
     click.echo(f"wrote {res['frame_count']} frames of {res['sequence']} ({res['hand']} hand, view {res['view']}"
                f"{where}) as {res['format']} to {res['path']}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from click.testing import CliRunner
 
-from cli import cli
+from cli import CommaList, cli
 from hoidata import __version__
 
 
@@ -94,7 +94,7 @@ def test_one_name_per_concept_in_every_command():
                 assert "dask" in p.help, path
                 seen.add(" ".join(path))
             if "--splits" in p.opts:
-                assert "Comma-separated splits" in p.help and p.type is click.STRING, path
+                assert "Comma-separated splits" in p.help and isinstance(p.type, CommaList), path
             if "--view" in p.opts and p.multiple:
                 assert "repeatable" in p.help, path
     assert {"prepare grab", "prepare ho3d", "perturb", "eval"} <= seen and "train" not in seen
@@ -127,6 +127,99 @@ def captured(monkeypatch, tmp_path):
     monkeypatch.setattr(pipelines.prepare, "prepare_ho3d", record("prepare ho3d", {"already_complete": True}))
     monkeypatch.setattr(hstnet.train, "train", record("train", {"out": "r", "step": 0, "best_val_mpjpe_mm": 0.0}))
     return calls
+
+
+@pytest.fixture
+def recorded(monkeypatch):
+    """The pipelines of perturb, features, baseline, export, show (PNG), refine and prepare
+    replaced by recorders: ``recorded[cmd]`` lists the keyword arguments of each call. The
+    prepare recorders call ``log("logged")`` (the line a command prints on stderr)."""
+    import pipelines.baseline
+    import pipelines.export
+    import pipelines.features
+    import pipelines.perturb
+    import pipelines.prepare
+    import pipelines.refine
+    import pipelines.show
+
+    calls = {k: [] for k in ("perturb", "features", "baseline", "export", "show", "refine", "prepare grab",
+                             "prepare ho3d")}
+
+    def record(name, result):
+        def fake(*args, **kwargs):
+            calls[name].append(kwargs)
+            if "log" in kwargs:
+                kwargs["log"]("logged")
+            return result
+        return fake
+
+    made = {"view": "v", "splits": {}, "array": "a"}
+    monkeypatch.setattr(pipelines.perturb, "perturb_store", record("perturb", made))
+    monkeypatch.setattr(pipelines.features, "compute_features", record("features", {**made, "splits": []}))
+    monkeypatch.setattr(pipelines.baseline, "run_baseline", record("baseline", {**made, "splits": []}))
+    monkeypatch.setattr(pipelines.export, "export_sequence", record("export", dict(
+        frame_count=0, sequence="s", hand="right", view="clean", format="ply", path="p")))
+    monkeypatch.setattr(pipelines.show, "show_sequence", record("show", dict(
+        path="p.png", bytes=0, width=1, height=1, image_frames=1)))
+    monkeypatch.setattr(pipelines.refine, "refine_store", record("refine", {}))
+    monkeypatch.setattr(pipelines.prepare, "prepare_grab", record("prepare grab", {"already_complete": True}))
+    monkeypatch.setattr(pipelines.prepare, "prepare_ho3d", record("prepare ho3d", {"already_complete": True}))
+    return calls
+
+
+def test_comma_lists_and_quiet_as_the_pipelines_get_them(recorded, tmp_path):
+    """--splits / --subjects / --frames: stripped items ("" and no option: every one); --quiet:
+    show_progress False (else None) and no log lines."""
+    s = str(tmp_path / "s.zarr")
+    cases = [("perturb", ["perturb", s, "--mode", "pose"]), ("features", ["features", s]),
+             ("baseline", ["baseline", s, "--view", "perturbed/pose", "--method", "gaussian"])]
+    for cmd, argv in cases:
+        for extra, splits in (([], None), (["--splits", ""], None), (["--splits", "train, test"], ["train", "test"]),
+                              (["--splits", "test"], ["test"])):
+            for quiet in (False, True):
+                r = CliRunner().invoke(cli, [*argv, *extra, *(["--quiet"] if quiet else [])])
+                assert r.exit_code == 0, (cmd, r.output)
+                kw = recorded[cmd][-1]
+                assert kw["splits"] == splits and kw["show_progress"] is (False if quiet else None), (cmd, extra, kw)
+    grab = ["prepare", "grab", str(tmp_path), "--mano", str(tmp_path), "--out", s]
+    for extra, subjects in (([], ()), (["--subjects", "s1, s2"], ("s1", "s2"))):
+        r = CliRunner().invoke(cli, [*grab, *extra])
+        assert r.exit_code == 0 and r.stderr == "logged\n", r.output
+        kw = recorded["prepare grab"][-1]
+        assert kw["params"].subjects == subjects and kw["show_progress"] is None
+    r = CliRunner().invoke(cli, [*grab, "--quiet"])
+    assert r.exit_code == 0 and r.stderr == "" and recorded["prepare grab"][-1]["show_progress"] is False
+    r = CliRunner().invoke(cli, ["prepare", "ho3d", str(tmp_path), "--mano", str(tmp_path), "--models", str(tmp_path),
+                                 "--out", s])
+    assert r.exit_code == 0 and r.stderr == "logged\n" and recorded["prepare ho3d"][-1]["params"].step == 1
+    export = ["export", s, "--sequence", "s1/a", "--out", str(tmp_path / "m")]
+    show = ["show", s, "--sequence", "s1/a", "--out", str(tmp_path / "p.png")]
+    for cmd, argv in (("export", export), ("show", show)):
+        for extra, frames in (([], None), (["--frames", ""], None), (["--frames", "0, 2,5"], [0, 2, 5])):
+            r = CliRunner().invoke(cli, [*argv, *extra])
+            assert r.exit_code == 0 and recorded[cmd][-1]["frames"] == frames, (cmd, r.output)
+        n = len(recorded[cmd])
+        r = CliRunner().invoke(cli, [*argv, "--frames", "1,x"])
+        assert r.exit_code == 2 and len(r.stderr.splitlines()) == 1, r.output
+        assert "'1,x': comma-separated integers" in r.stderr and len(recorded[cmd]) == n
+    assert CommaList(int).convert([1, 2], None, None) == [1, 2]  # a converted value passes through
+    with pytest.raises(TypeError):
+        CommaList(float)
+
+
+def test_resume_and_overwrite_exclude_each_other(captured, recorded, tmp_path):
+    s = str(tmp_path / "s.zarr")
+    commands = {"prepare grab": ["prepare", "grab", str(tmp_path), "--mano", str(tmp_path), "--out", s],
+                "prepare ho3d": ["prepare", "ho3d", str(tmp_path), "--mano", str(tmp_path), "--models", str(tmp_path),
+                                 "--out", s],
+                "perturb": ["perturb", s, "--mode", "pose"], "train": ["train", s, "--out", str(tmp_path / "r")],
+                "refine": ["refine", s, "--checkpoint", str(tmp_path / "c.pt")]}
+    for cmd, argv in commands.items():
+        r = CliRunner().invoke(cli, [*argv, "--resume", "--overwrite", "--quiet"])
+        assert r.exit_code == 2, (cmd, r.output)
+        assert r.stderr.splitlines() == [f"error: hoi {cmd}: --resume and --overwrite exclude each other "
+                                         f"(see 'hoi {cmd} --help')"], (cmd, r.stderr)
+        assert not recorded.get(cmd) and not captured.get(cmd), cmd  # nothing ran
 
 
 def _renamed_cases(tmp_path):
