@@ -1,14 +1,13 @@
-"""`hoi synth grab`: write the embedded synthetic GRAB-format dataset."""
+"""`hoi synth grab` / `hoi synth ho3d`: write the embedded synthetic GRAB- and HO3D-layout roots."""
 
 from __future__ import annotations
 
 import os
 
+from hoidata.progress import progress_bar
 from hoidata.synth.grab import write_grab_root
 
-from hoidata.progress import progress_bar
-
-from .outputs import check_root_out
+from .outputs import SYNTHETIC_MARKER, check_root_out
 
 
 def synth_grab(out: str | os.PathLike, *, subjects: int = 2, sequences_per_subject: int = 6,
@@ -35,15 +34,15 @@ def synth_ho3d(out: str | os.PathLike, *, sequences: int = 3, frames: int = 300,
 
     check_root_out(out)  # new, empty or a synthetic root written before
     summary = write_ho3d_root(out, sequences=sequences, frames=frames, seed=seed)
-    mark_synthetic(out, {k: v for k, v in summary.items() if isinstance(v, (int, float, str))})
+    mark_synthetic(out, summary)
     return summary
 
 
 def mark_synthetic(out: str | os.PathLike, summary: dict) -> None:
-    """Leave a marker so `hoi prepare` records dataset 'synthetic' rather than 'grab'."""
+    """Write :data:`pipelines.outputs.SYNTHETIC_MARKER` at ``out``: `hoi prepare` then records
+    dataset 'synthetic' rather than 'grab' / 'ho3d', and `hoi synth` may write there again.
+    The summary's numbers and strings are kept, its paths (``root``, ``mano_dir``) left out."""
     import json
-
-    from .prepare import SYNTHETIC_MARKER
 
     with open(os.path.join(os.fspath(out), SYNTHETIC_MARKER), "w") as fh:
         # no paths: the same seed must write the same bytes wherever the root is

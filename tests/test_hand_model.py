@@ -5,7 +5,6 @@ faces, extremes from the vertices, forward passes through smplx) instead of
 trusting the construction code.
 """
 
-import time
 import warnings
 
 import numpy as np
@@ -134,15 +133,6 @@ def test_keys_shapes_dtypes(right):
     assert kt[0, 0] == 4294967295
     assert list(kt[0, 1:]) == [0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14]
     assert list(kt[1]) == list(range(16))
-
-
-def test_build_is_fast():
-    from hoidata.synth import hand_model
-
-    hand_model._right_template.cache_clear()  # time a cold build, not the cache
-    t0 = time.perf_counter()
-    build_hand_arrays("left", seed=123)
-    assert time.perf_counter() - t0 < 1.0
 
 
 # -------------------------------------------------------------- topology

@@ -2,7 +2,8 @@
 
 Everything is checked independently of the generator: files are read with plain
 ``numpy.load(..., allow_pickle=True)`` / trimesh, hands are posed with MANO from the written
-model files, objects with GRAB's row-vector convention, distances are brute force.
+model files (and once with smplx), objects with GRAB's row-vector convention, distances are
+brute force.
 """
 
 from __future__ import annotations
@@ -221,6 +222,32 @@ def test_fullpose_consistent_with_pca(seqs, synth):
 # --------------------------------------------------------------------------- motion
 
 
+def test_grasp_is_near_the_surface_and_starts_far_smplx(grab_root, smplx_layers):
+    """Independent of hoi's MANO: smplx forward of both hands of the first s1 sequence of the
+    `hoi synth grab` root, distance to the posed mesh vertices (KD-tree)."""
+    from scipy.spatial import cKDTree
+
+    from helpers import raw_sequence, smplx_forward
+
+    f = sorted((grab_root / "grab" / "s1").glob("*.npz"))[0]
+    raw = raw_sequence(grab_root, f"s1/{f.stem}")
+    mesh = trimesh.load(grab_root / raw["object"]["object_mesh"], process=False)
+    T = int(raw["n_frames"])
+    best = None
+    for hand, key in (("right", "rhand"), ("left", "lhand")):
+        p = raw[key]["params"]
+        frames = np.arange(0, T, 8)
+        v, _ = smplx_forward(smplx_layers[hand], grab_root / raw[key]["vtemp"], p["global_orient"][frames],
+                             p["hand_pose"][frames], p["transl"][frames])
+        R = Rotation.from_rotvec(raw["object"]["params"]["global_orient"][frames]).as_matrix()
+        posed = np.einsum("pi,nij->npj", np.asarray(mesh.vertices), R) + raw["object"]["params"]["transl"][frames][:, None]
+        d = np.array([cKDTree(posed[i]).query(v[i])[0].min() for i in range(len(frames))])
+        if best is None or d.min() < best.min():
+            best = d
+    assert best.min() < 0.008  # the active hand grasps: a vertex within a few mm of the surface
+    assert best[0] > 0.2       # and it started far from the object
+
+
 def test_start_far_and_grasp_close(seqs):
     for s in seqs:
         d, info, hand = s["d"], s["info"], s["hands"][s["info"]["hand"]]
@@ -378,17 +405,23 @@ def _digests(root: Path) -> dict[str, str]:
 
 
 def test_same_seed_same_bytes_other_seed_other_data(tmp_path):
-    kw = dict(subjects=1, sequences_per_subject=3, frames=240)
-    a = _digests(Path(write_grab_root(tmp_path / "a", seed=5, **kw)["root"]))
-    b = _digests(Path(write_grab_root(tmp_path / "b", seed=5, **kw)["root"]))
-    assert a == b
-    c_sum = write_grab_root(tmp_path / "c", seed=6, **kw)
-    c = _digests(tmp_path / "c")
+    """`hoi synth grab` with one seed twice: the same files, byte for byte (hoi-synthetic.json
+    included); another seed: no sequence file in common, another hand model."""
+    from click.testing import CliRunner
+
+    from cli import cli
+
+    for name, seed in (("a", 5), ("b", 5), ("c", 6)):
+        r = CliRunner().invoke(cli, ["synth", "grab", str(tmp_path / name), "--subjects", "1",
+                                     "--sequences-per-subject", "3", "--frames", "240", "--seed", str(seed)])
+        assert r.exit_code == 0, r.output
+    a, b, c = (_digests(tmp_path / n) for n in "abc")
+    assert a == b and "hoi-synthetic.json" in a
     seq_a = {k: v for k, v in a.items() if k.startswith("grab/")}
     seq_c = {k: v for k, v in c.items() if k.startswith("grab/")}
-    assert not set(seq_a.values()) & set(seq_c.values())
+    assert len(seq_c) == 3 and not set(seq_a.values()) & set(seq_c.values())
     assert a["mano/MANO_RIGHT.pkl"] != c["mano/MANO_RIGHT.pkl"]
-    assert all(info["frames"] == 240 for info in c_sum["sequences"])
+    assert all(_load(tmp_path / "c" / k)["n_frames"] == 240 for k in seq_c)
 
 
 def test_rewrite_removes_stale_sequences_and_refuses_foreign_roots(tmp_path):

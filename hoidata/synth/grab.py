@@ -67,12 +67,12 @@ frames) leaves runs of >= 45 frames, enough for windows of 30.
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
@@ -80,24 +80,24 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import objects as O
-from .hand_model import build_hand_arrays, grasp_pose_coefficients
+from .files import write_npz, write_ply
+from .grasp import (CONTACT_RADIUS, N_COMPS, Grasp, HandFrame, HandKit, Ray, find_grasp,
+                    hand_rotation)
+from .hand_model import build_hand_arrays
 from .mano_file import write_mano_pkl
+from .motion import keyframes, minjerk, ramp, rz, slerp, smooth_noise, unit
 
 __all__ = ["write_grab_root", "write_ply", "write_npz", "INTENTS", "RIGHT_LABELS", "LEFT_LABELS",
-           "N_BODY_VERTS", "FPS"]
+           "N_BODY_VERTS", "FPS", "PHASES"]
 
 FPS = 120.0
-N_COMPS = 24
 N_BODY_VERTS = 10475
 RIGHT_LABELS = (22,) + tuple(range(41, 56))
 LEFT_LABELS = (21,) + tuple(range(26, 41))
-CONTACT_RADIUS = 0.005   # object vertex labelled when a hand vertex is this close
-GRASP_CLEARANCE = 0.002  # nearest hand vertex to the object surface at the grasp
 START_DISTANCE = 0.32    # active hand's nearest vertex to the object at frame 0 (>= 0.30)
 N_SURFACE_SAMPLES = 20000
 #: Written at the root: a folder holding it may be rewritten (stale sequences are removed).
 MARKER = "hoi-synth-grab.txt"
-_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 GENERIC_INTENTS = ("lift", "pass", "offhand", "inspect")
 #: GRAB's object-specific intents (besides the generic ones).
@@ -119,110 +119,6 @@ _POUR = {"pour", "shake", "cook", "chop", "squeeze", "use", "stamp", "staple", "
 _SPLIT_PATTERN = ("train", "test", "val", "train", "test", "train")
 _POOLS = {"train": O.TRAIN_OBJECTS, "test": O.TEST_OBJECTS, "val": O.VAL_OBJECTS}
 
-
-# =========================================================================== file writers
-
-
-def write_npz(path: str | os.PathLike, data: dict[str, Any]) -> None:
-    """Write ``data`` like ``np.savez_compressed(path, **data)``, reproducibly.
-
-    Each value goes through ``np.asanyarray`` (dicts become 0-d object arrays, pickled) into a
-    deflated ``<key>.npy`` member whose zip timestamp is fixed, so equal data gives equal bytes.
-    Written to a temporary name and renamed.
-    """
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
-        for key, value in data.items():
-            info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_DATE)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            with zf.open(info, "w", force_zip64=True) as fh:
-                np.lib.format.write_array(fh, np.asanyarray(value), allow_pickle=True)
-    os.replace(tmp, path)
-
-
-def write_ply(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) -> None:
-    """Binary little-endian PLY (float32 x y z; ``list uchar int`` faces, or ``ushort`` indices
-    when they fit), no comments or timestamps: equal meshes give equal bytes."""
-    v = np.ascontiguousarray(vertices, dtype="<f4")
-    f = np.asarray(faces, dtype=np.int64)
-    small = len(v) < 65536
-    idx = "ushort" if small else "int"
-    header = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(v)}\n"
-              "property float x\nproperty float y\nproperty float z\n"
-              f"element face {len(f)}\nproperty list uchar {idx} vertex_indices\nend_header\n")
-    rec = np.empty(len(f), dtype=[("n", "u1"), ("i", "<u2" if small else "<i4", (3,))])
-    rec["n"] = 3
-    rec["i"] = f
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(header.encode("ascii"))
-        fh.write(v.tobytes())
-        fh.write(rec.tobytes())
-    os.replace(tmp, path)
-
-
-# =========================================================================== small maths
-
-
-def _minjerk(tau: np.ndarray) -> np.ndarray:
-    t = np.clip(tau, 0.0, 1.0)
-    return t * t * t * (10.0 - 15.0 * t + 6.0 * t * t)
-
-
-def _ramp(t: np.ndarray, t0: float, t1: float) -> np.ndarray:
-    """0 before t0, min-jerk up to 1 at t1 (t1 < t0 gives the falling ramp)."""
-    if t1 == t0:
-        return (t >= t0).astype(float)
-    return _minjerk((t - t0) / (t1 - t0))
-
-
-def _smooth_noise(rng: np.random.Generator, n: int, dims: int, scale: float, width: float) -> np.ndarray:
-    """Smooth zero-mean noise (n, dims), std ~scale, correlated over ~width frames."""
-    w = rng.standard_normal((n + 8 * int(width), dims))
-    w = gaussian_filter1d(w, sigma=width, axis=0, mode="wrap")[4 * int(width):4 * int(width) + n]
-    std = w.std(axis=0, keepdims=True)
-    return scale * w / np.maximum(std, 1e-12)
-
-
-def _slerp_seq(Ra: np.ndarray, Rb: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Per-frame slerp between rotation matrices Ra (N,3,3) or (3,3) and Rb, weights s (N,)."""
-    Ra = np.broadcast_to(Ra, (len(s), 3, 3))
-    Rb = np.broadcast_to(Rb, (len(s), 3, 3))
-    rel = Rotation.from_matrix(np.einsum("nji,njk->nik", Ra, Rb)).as_rotvec()
-    return np.einsum("nij,njk->nik", Ra, Rotation.from_rotvec(rel * s[:, None]).as_matrix())
-
-
-def _keyframes(T: int, times: list[int], rots: list[np.ndarray], offs: list[np.ndarray]
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """Piecewise min-jerk interpolation of (rotation, offset) keyframes; held outside."""
-    R = np.empty((T, 3, 3))
-    o = np.empty((T, 3))
-    t = np.arange(T)
-    R[: times[0]] = rots[0]
-    o[: times[0]] = offs[0]
-    for k in range(len(times) - 1):
-        a, b = times[k], times[k + 1]
-        if b <= a:
-            continue
-        s = _minjerk((t[a:b] - a) / (b - a))
-        R[a:b] = _slerp_seq(rots[k], rots[k + 1], s)
-        o[a:b] = offs[k] + s[:, None] * (offs[k + 1] - offs[k])
-    R[times[-1]:] = rots[-1]
-    o[times[-1]:] = offs[-1]
-    return R, o
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v)
-
-
-def _rz(a: float) -> np.ndarray:
-    return Rotation.from_rotvec([0.0, 0.0, a]).as_matrix()
-
-
 # =========================================================================== meshes
 
 
@@ -241,256 +137,6 @@ def body_mesh() -> tuple[np.ndarray, np.ndarray]:
     v, f = O.revolve_exact(prof, counts)
     v = np.stack([v[:, 0], v[:, 2] - 0.92, -v[:, 1]], axis=1)  # z-up -> y-up
     return v, f
-
-
-# =========================================================================== hand kits
-
-
-@dataclass
-class _HandFrame:
-    """Per (side, subject) geometry of the hand in its local frame (MANO output, no global pose)."""
-
-    template: np.ndarray     # (778, 3) float64 (float32 values), the subject's rest hand
-    J0: np.ndarray           # (3,) wrist joint of the rest hand
-    closures: np.ndarray     # (C,) grid of closures
-    coeffs: np.ndarray       # (C, 24) PCA coefficients of each closure
-    verts: np.ndarray        # (C, 778, 3) local vertices at each closure
-    palm_centre: np.ndarray  # (3,) local
-    palm_normal: np.ndarray  # (3,) local, unit, pointing out of the palm
-    finger_dir: np.ndarray   # (3,) local, unit, wrist -> middle fingertip, orthogonal to palm_normal
-    thumb_dir: np.ndarray    # (3,) local, unit
-    radius: float            # bounding radius about palm_centre (all closures)
-    fingers: np.ndarray      # ids of the vertices not on the palm
-    part: np.ndarray         # (778,) MANO joint owning each vertex
-    pinch: np.ndarray        # (3,) local: between thumb and index/middle tips at closure 0.6
-
-    def index(self, closure: float) -> int:
-        """Index of the grid closure nearest to ``closure``."""
-        return int(np.abs(self.closures - closure).argmin())
-
-
-class _HandKit:
-    """A side's model (as the reader would load it), its layer and labels."""
-
-    def __init__(self, side: str, mano_dir: Path):
-        from ..mano import load_mano, ManoLayer
-
-        self.side = side
-        self.model = load_mano(mano_dir, side)
-        self.layer = ManoLayer(self.model, use_pca=True, num_pca_comps=N_COMPS, flat_hand_mean=True)
-        self.components = np.asarray(self.model.arrays["hands_components"], np.float64)[:N_COMPS]
-        self.faces = self.model.faces
-        part = np.asarray(self.model.arrays["weights"]).argmax(axis=1)  # MANO joint owning each vertex
-        base = 40 if side == "right" else 25
-        palm = 22 if side == "right" else 21
-        self.vertex_label = np.where(part == 0, palm, base + part).astype(np.int8)
-        self.part = part
-        self.frames: dict[str, _HandFrame] = {}
-
-    def template_for(self, betas: np.ndarray) -> np.ndarray:
-        a = self.model.arrays
-        v = np.asarray(a["v_template"], np.float64) + np.asarray(a["shapedirs"], np.float64)[:, :, :10] @ betas
-        return v.astype(np.float32).astype(np.float64)
-
-    def forward(self, global_orient, hand_pose, transl, template) -> np.ndarray:
-        v, _ = self.layer(global_orient, hand_pose, transl, v_template=template)
-        return v.astype(np.float64)
-
-    def frame(self, key: str, template: np.ndarray) -> _HandFrame:
-        if key in self.frames:
-            return self.frames[key]
-        closures = np.linspace(0.0, 1.0, 41)
-        coeffs = np.stack([np.asarray(grasp_pose_coefficients(float(c), N_COMPS), np.float64) for c in closures])
-        n = len(closures)
-        verts, joints = self.layer(np.zeros((n, 3)), coeffs, np.zeros((n, 3)), v_template=template)
-        verts = verts.astype(np.float64)
-        J0 = joints[0, 0].astype(np.float64)
-        tips = list((745, 317, 444, 556, 673))
-        finger_tips = verts[0, tips[1:]].mean(0)
-        fd = _unit(finger_tips - J0)
-        curl = verts[-1, tips[1:]].mean(0) - verts[0, tips[1:]].mean(0)
-        pn = _unit(curl - (curl @ fd) * fd)
-        palm_ids = np.flatnonzero(self.part == 0)
-        pc = verts[0, palm_ids].mean(0)
-        # put the palm centre on the palm surface
-        pc = pc + pn * max(0.0, float(((verts[0, palm_ids] - pc) @ pn).max()))
-        thumb = _unit(verts[0, tips[0]] - J0)
-        radius = float(np.linalg.norm(verts - pc, axis=2).max())
-        k6 = int(np.abs(closures - 0.6).argmin())
-        pinch = 0.5 * (verts[k6, tips[0]] + verts[k6, tips[1:3]].mean(0))
-        hf = _HandFrame(template, J0, closures, coeffs, verts, pc, pn, fd, thumb, radius,
-                        np.flatnonzero(self.part != 0), self.part, pinch)
-        self.frames[key] = hf
-        return hf
-
-    def transl(self, R: np.ndarray, P: np.ndarray, J0: np.ndarray) -> np.ndarray:
-        """MANO transl that puts local vertices v at ``R v + P``: transl = P + R J0 - J0."""
-        return P + np.einsum("...ij,j->...i", R, J0) - J0
-
-
-def _hand_rotation(hf: _HandFrame, d: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Rotation taking the palm normal to ``d`` and the finger direction to ``f`` (orthonormalised)."""
-    d = _unit(d)
-    f = _unit(f - (f @ d) * d)
-    A = np.stack([hf.palm_normal, hf.finger_dir, np.cross(hf.palm_normal, hf.finger_dir)], axis=1)
-    B = np.stack([d, f, np.cross(d, f)], axis=1)
-    return B @ A.T
-
-
-# =========================================================================== grasp search
-
-
-@dataclass
-class _Grasp:
-    R: np.ndarray        # (3,3) hand rotation (column convention)
-    P: np.ndarray        # (3,) hand placement: world = R v_local + P
-    closure_index: int
-    d: np.ndarray        # approach direction (unit)
-    gap: float           # nearest hand vertex to the surface samples
-    n_close: int         # hand vertices within 5 mm of the surface
-
-
-class _Ray:
-    """The object's surface samples seen along an approach direction ``d``: their coordinate
-    along ``d`` and a 2-D KD-tree of their projection on the plane orthogonal to ``d``."""
-
-    def __init__(self, samples: np.ndarray, d: np.ndarray):
-        self.d = _unit(np.asarray(d, float))
-        a = np.array([1.0, 0, 0]) if abs(self.d[0]) < 0.9 else np.array([0, 1.0, 0])
-        e1 = _unit(a - (a @ self.d) * self.d)
-        self.basis = np.stack([e1, np.cross(self.d, e1)], axis=1)  # (3, 2)
-        self.along = samples @ self.d
-        self.tree = cKDTree(samples @ self.basis)
-
-    def first_contact(self, pts: np.ndarray, clearance: float = GRASP_CLEARANCE) -> float:
-        """Largest ``lam`` at which ``pts - lam d`` comes within ``clearance`` of a sample when
-        moved from far behind (lam = +inf) along ``+d``; -inf if no point ever gets that close.
-
-        Point i and sample j are ``clearance`` apart, first, at
-        ``lam = pts_i.d - s_j.d + sqrt(clearance^2 - r_ij^2)`` (r_ij: distance across ``d``).
-        """
-        pairs = cKDTree(pts @ self.basis).sparse_distance_matrix(self.tree, clearance, output_type="ndarray")
-        if len(pairs) == 0:
-            return -math.inf
-        r = pairs["v"]
-        lam = (pts @ self.d)[pairs["i"]] - self.along[pairs["j"]] + np.sqrt(np.maximum(clearance ** 2 - r * r, 0.0))
-        return float(lam.max())
-
-
-_DISTAL_PARTS = (2, 3, 5, 6, 8, 9, 11, 12, 14, 15)  # middle and distal phalanges (MANO joint ids)
-_DIGIT_OF_PART = np.array([-1, 0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3, 4, 4, 4])
-MAX_PENETRATION = 0.002
-
-
-def _sweep(hf, ks, R, P, tree, normals, centre, reach_r, distal, digit, table_z):
-    """Per closure index in ``ks`` at placement (R, P): distances of all vertices to the
-    samples (inf beyond 1 cm), the deepest penetration, the lowest z, the digits touching."""
-    later = hf.verts[ks] @ R.T + P  # (K, 778, 3)
-    K = len(later)
-    flat = later.reshape(-1, 3)
-    dist = np.full(len(flat), np.inf)
-    sd = np.full(len(flat), np.inf)
-    cand = np.flatnonzero(np.einsum("ij,ij->i", flat - centre, flat - centre) < reach_r * reach_r)
-    if len(cand):
-        dc, idx = tree.query(flat[cand], k=1, distance_upper_bound=0.01, workers=-1)
-        near = np.isfinite(dc)
-        dist[cand] = dc
-        j = idx[near]
-        sd[cand[near]] = np.einsum("ij,ij->i", flat[cand[near]] - tree.data[j], normals[j])
-    dist = dist.reshape(K, -1)
-    sd = sd.reshape(K, -1)
-    pen = np.where(np.isfinite(sd), -sd, -np.inf).max(axis=1)
-    zmin = later[:, :, 2].min(axis=1)
-    touching = (dist <= GRASP_CLEARANCE) & distal[None, :]
-    n_digits = np.array([len(np.unique(digit[row])) for row in touching])
-    bad = (pen > MAX_PENETRATION) | (zmin < table_z + 0.001)
-    return dist, n_digits, bad, zmin
-
-
-def _pick(stat):
-    """First step where two digits touch, else the last step before a penetration/table stop."""
-    dist, n_digits, bad, zmin = stat
-    bad = bad.copy()
-    bad[0] = False
-    stop = np.flatnonzero(bad)
-    last_ok = (int(stop[0]) - 1) if len(stop) else len(bad) - 1
-    done = np.flatnonzero(n_digits[1:last_ok + 1] >= 2)
-    k = int(done[0]) + 1 if len(done) else last_ok
-    return k, int(n_digits[k]), float(zmin[k]), float(zmin[0]), dist[k]
-
-
-def _find_grasp(hf: _HandFrame, tree: cKDTree, normals: np.ndarray, ray: _Ray, site: np.ndarray,
-                R: np.ndarray, table_z: float, preshapes=(0.0, 0.3), anchors=("palm",),
-                lift_for_table: bool = False, obstacles: cKDTree | None = None) -> _Grasp | None:
-    """A grasp for the hand with rotation R moving along ``ray.d`` with an anchor point of the
-    hand (``"palm"``: palm centre, power grasp; ``"pinch"``: between thumb and fingertips) on
-    the line through ``site``.
-
-    For each anchor and pre-shape closure: stop the hand at first contact (nearest vertex
-    ``GRASP_CLEARANCE`` from the surface samples of ``tree``, outward ``normals``), then close
-    the fingers until the middle/distal phalanges of two digits reach the surface, or until
-    closing further would push a vertex deeper than ``MAX_PENETRATION`` into the object or
-    under the table. The best grasp is feasible (above the table, clear of ``obstacles``),
-    then wraps two digits, then has the most vertices within 5 mm of the surface. With
-    ``lift_for_table`` a placement that would go under the table is moved up and searched again.
-    """
-    d = ray.d
-    up = np.array([0.0, 0.0, 1.0])
-    best = None
-    digit = _DIGIT_OF_PART[hf.part]
-    distal = np.isin(hf.part, _DISTAL_PARTS)
-    centre = tree.data.mean(0)
-    reach_r = float(np.linalg.norm(tree.data - centre, axis=1).max()) + 0.01
-    for anchor in anchors:
-        a_local = hf.palm_centre if anchor == "palm" else hf.pinch
-        for c0 in preshapes:
-            i0 = hf.index(c0)
-            site_k = np.asarray(site, float)
-            lam = -math.inf
-            for _ in range(4):
-                P0 = site_k - R @ a_local
-                pts = hf.verts[i0] @ R.T + P0
-                lam = ray.first_contact(pts)
-                if not np.isfinite(lam):
-                    break
-                P = P0 - lam * d
-                zmin0 = float((pts - lam * d)[:, 2].min())
-                if lift_for_table and zmin0 < table_z + 0.001 and site_k[2] < table_z + 0.3:
-                    site_k = site_k + up * (table_z + 0.003 - zmin0)
-                    continue
-                break
-            if not np.isfinite(lam):
-                continue
-            # close the fingers from the pre-shape: coarse steps, then the last bracket finely
-            k_all = np.arange(i0, len(hf.closures))
-            coarse = k_all[::2]
-            stat = _sweep(hf, coarse, R, P, tree, normals, centre, reach_r, distal, digit, table_z)
-            k, n_dig, zk, z0, dk = _pick(stat)
-            if 0 < k < len(coarse) and coarse[k] - coarse[k - 1] > 1:
-                fine = np.arange(coarse[k - 1], min(coarse[k] + 1, len(hf.closures)))
-                st2 = _sweep(hf, fine, R, P, tree, normals, centre, reach_r, distal, digit, table_z)
-                k2, n_dig, zk, _, dk = _pick(st2)
-                ci = int(fine[k2])
-            else:
-                ci = int(coarse[k])
-            world = hf.verts[ci] @ R.T + P
-            n_close = int((dk <= CONTACT_RADIUS).sum())
-            gap = float(dk.min()) if np.isfinite(dk).any() else CONTACT_RADIUS
-            ok = float(min(zk, z0)) >= table_z + 0.001
-            if obstacles is not None:
-                od, _ = obstacles.query(world, k=1, distance_upper_bound=0.003)
-                ok = ok and not np.isfinite(od).any()
-            score = (ok, bool(n_dig >= 2), n_close)
-            if best is None or score > best[0]:
-                g = _Grasp(R, P, ci, d, gap, n_close)
-                g.ok = ok  # type: ignore[attr-defined]
-                g.preshape = i0  # type: ignore[attr-defined]
-                g.score = score  # type: ignore[attr-defined]
-                best = (score, g)
-    return None if best is None else best[1]
-
-
-# =========================================================================== sequences
 
 
 @dataclass
@@ -540,21 +186,76 @@ def _gender(subject: int) -> str:
     return "male" if subject % 2 == 1 else "female"
 
 
-def _durations(T: int) -> dict[str, int]:
-    base = {
-        "idle": np.clip(0.04 * T, 8, 60), "approach": np.clip(0.16 * T, 30, 150),
-        "close": np.clip(0.08 * T, 16, 60), "hold": np.clip(0.05 * T, 8, 40),
-        "lift": np.clip(0.10 * T, 24, 120), "place": np.clip(0.10 * T, 24, 120),
-        "release": np.clip(0.06 * T, 12, 60), "retreat": np.clip(0.10 * T, 24, 150),
-    }
+# =========================================================================== phases
+
+#: A sequence's phases in time order: (name, share of the frames, fewest, most frames).
+#: ``manip`` (no share) takes the frames the others leave; where the others' shares add up
+#: to more than 75 % of the sequence, they are scaled down to 75 %.
+PHASES = (("idle", 0.04, 8, 60), ("approach", 0.16, 30, 150), ("close", 0.08, 16, 60),
+          ("hold", 0.05, 8, 40), ("lift", 0.10, 24, 120), ("manip", None, 0, 0),
+          ("place", 0.10, 24, 120), ("release", 0.06, 12, 60), ("retreat", 0.10, 24, 150))
+
+
+def _phases(T: int) -> tuple[dict[str, int], dict[str, int]]:
+    """Length (frames) and first frame of each phase of :data:`PHASES` in a T-frame sequence."""
+    base = {name: np.clip(share * T, lo, hi) for name, share, lo, hi in PHASES if share is not None}
     total = sum(base.values())
     if total > 0.75 * T:
         base = {k: v * 0.75 * T / total for k, v in base.items()}
-    out = {k: max(2, int(round(v))) for k, v in base.items()}
-    out["manip"] = T - sum(out.values())
-    if out["manip"] < 4:
+    n = {k: max(2, int(round(v))) for k, v in base.items()}
+    n["manip"] = T - sum(n.values())
+    if n["manip"] < 4:
         raise ValueError(f"a sequence needs more frames than {T}")
-    return out
+    at, a = {}, 0
+    for name, *_ in PHASES:
+        at[name] = a
+        a += n[name]
+    return n, at
+
+
+# =========================================================================== one sequence
+
+
+class _Track(NamedTuple):
+    """A hand's motion: rotation R (T, 3, 3) and placement P (T, 3) of its local frame
+    (``world = R v_local + P``), PCA pose (T, 24)."""
+
+    R: np.ndarray
+    P: np.ndarray
+    pose: np.ndarray
+
+
+@dataclass
+class _Scene:
+    """One sequence's setting: its spec and random stream, frames, phases, table and object at rest."""
+
+    spec: _Spec
+    rng: np.random.Generator
+    t: np.ndarray            # (T,) frame numbers, float
+    n: dict[str, int]        # phase -> length (frames)
+    at: dict[str, int]       # phase -> first frame
+    sgn: float               # the active hand's side of the body: +1 (right, +x) or -1
+    table_z: float           # table top (m)
+    R0: np.ndarray           # (3, 3) object rotation at rest (column convention)
+    t0: np.ndarray           # (3,) object translation at rest
+    mesh: tuple              # object frame: vertices, faces, surface samples, their normals, radius
+    samples_w: np.ndarray    # (S, 3) surface samples at rest, world
+    normals_w: np.ndarray    # (S, 3) their outward normals
+    site_w: np.ndarray       # (3,) grasp site of :func:`objects.grasp_hint`, world
+    mode: str                # its approach mode
+
+
+@dataclass
+class _Touch:
+    """The other hand's hold in a bimanual sequence: frames [start, end) attached, ``transition``
+    frames to get there and back; hand rotation / placement in the object frame, closure index."""
+
+    start: int
+    end: int
+    transition: int
+    R: np.ndarray
+    P: np.ndarray
+    closure_index: int
 
 
 @dataclass
@@ -563,104 +264,128 @@ class _Sequence:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int, mesh_cache: dict) -> _Sequence:
+_UP = np.array([0.0, 0.0, 1.0])
+#: GRAB's smooth noise wraps around the sequence ends.
+_noise = functools.partial(smooth_noise, edges="wrap")
+
+
+def _make_sequence(spec: _Spec, kits: dict[str, HandKit], subj: dict, seed: int, mesh_cache: dict) -> _Sequence:
     """One sequence's GRAB dict (``data``) and what the generator knows about it (``info``)."""
-    rng = np.random.default_rng([int(seed), 202, spec.index])
-    T = spec.frames
-    t = np.arange(T, dtype=np.float64)
-    D = _durations(T)
-    a0 = D["idle"]
-    a1 = a0 + D["approach"]
-    a2 = a1 + D["close"]
-    a3 = a2 + D["hold"]
-    a4 = a3 + D["lift"]
-    a5 = a4 + D["manip"]
-    a6 = a5 + D["place"]
-    a7 = a6 + D["release"]
+    sc = _scene(spec, seed, mesh_cache)
     side = spec.hand
     other = "left" if side == "right" else "right"
-    sgn = 1.0 if side == "right" else -1.0  # the active hand's side of the body (+x for right)
+    hf = kits[side].frame(spec.sbj, subj[side])
+    grasp = _search_grasp(sc, hf)
+    Rd, od = _object_motion(sc)
+    # object pose (column convention): R_o = Rd R0, t_o = t0 + od
+    R_o = np.einsum("nij,jk->nik", Rd, sc.R0)
+    t_o = sc.t0 + od
+    active, gap0 = _active_hand(sc, hf, grasp, Rd, od)
+    of = kits[other].frame(spec.sbj, subj[other])
+    passive = _resting_hand(sc, of)
+    touch = None
+    if spec.bimanual:
+        touch = _touch(sc, of, _Hand(kits[side], hf, active), R_o, t_o)
+        if touch is not None:
+            passive = _hold(sc, of, passive, touch, R_o, t_o)
+    hands = {side: active, other: passive}
+    contact_obj, present = _contacts(kits, subj, spec, hands, R_o, t_o, sc.mesh[0])
+    data = _pack(sc, kits, subj, hands, R_o, t_o, contact_obj, present)
+    info = {
+        "name": f"{spec.sbj}/{spec.name}", "hand": side, "bimanual": touch is not None,
+        "frames": spec.frames, "grasp": [int(sc.at["hold"]), int(sc.at["release"])], "start_gap": float(gap0),
+        "touch": [int(touch.start), int(touch.end)] if touch is not None else None,
+        "touch_window": ([int(touch.start - touch.transition), int(touch.end + touch.transition)]
+                         if touch is not None else None),
+        "closure": float(hf.closures[grasp.closure_index]), "gap": float(grasp.gap), "mode": grasp.mode,
+        "table_z": sc.table_z,
+    }
+    return _Sequence(data, info)
 
-    mverts, _, samples, normals, radius_o = mesh_cache[spec.obj]
+
+def _scene(spec: _Spec, seed: int, mesh_cache: dict) -> _Scene:
+    """The table height and the object's resting pose (lowest vertex on the table, seeded yaw and place)."""
+    rng = np.random.default_rng([int(seed), 202, spec.index])
+    T = spec.frames
+    n, at = _phases(T)
+    mverts, _, samples, normals, _ = mesh = mesh_cache[spec.obj]
     site_l, mode = O.grasp_hint(spec.obj)
-
-    # ---------------------------------------------------------------- scene
     table_z = float(rng.uniform(0.72, 0.78))
-    yaw = float(rng.uniform(-math.pi, math.pi))
-    R0 = _rz(yaw)
+    R0 = rz(float(rng.uniform(-math.pi, math.pi)))
     zmin_l = float((mverts @ R0.T)[:, 2].min())
     t0 = np.array([rng.uniform(-0.08, 0.08), rng.uniform(-0.22, -0.12), table_z - zmin_l])
-    samples_w = samples @ R0.T + t0
-    normals_w = normals @ R0.T
-    tree = cKDTree(samples_w)
-    site_w = R0 @ site_l + t0
-    up = np.array([0.0, 0.0, 1.0])
+    return _Scene(spec, rng, np.arange(T, dtype=np.float64), n, at, 1.0 if spec.hand == "right" else -1.0,
+                  table_z, R0, t0, mesh, samples @ R0.T + t0, normals @ R0.T, R0 @ site_l + t0, mode)
 
-    hk = kits[side]
-    hf = hk.frame(f"{spec.sbj}", subj[side])
-    # approach direction and finger direction; objects marked "top" also try a side grasp
+
+def _search_grasp(sc: _Scene, hf: HandFrame) -> Grasp:
+    """The active hand's grasp of the object at rest: up to 6 seeded rounds of approach
+    directions (objects marked "top" also try a side grasp), the best :attr:`Grasp.score` kept."""
+    rng, sgn, mverts = sc.rng, sc.sgn, sc.mesh[0]
+    tree = cKDTree(sc.samples_w)
     grasp = None
-    modes = (mode,) if mode == "side" else ("top", "side")
+    modes = (sc.mode,) if sc.mode == "side" else ("top", "side")
     for attempt in range(6):
         for mode_k in modes:
             if mode_k == "side":
                 alpha = math.radians(rng.uniform(25, 80))
-                d = _unit(np.array([-sgn * math.sin(alpha), math.cos(alpha), rng.uniform(-0.15, 0.05)]))
-                f = _unit(np.cross(up, d))
-                R = _hand_rotation(hf, d, f)
+                d = unit(np.array([-sgn * math.sin(alpha), math.cos(alpha), rng.uniform(-0.15, 0.05)]))
+                f = unit(np.cross(_UP, d))
+                R = hand_rotation(hf, d, f)
                 if (R @ hf.thumb_dir)[2] < 0:
-                    R = _hand_rotation(hf, d, -f)
+                    R = hand_rotation(hf, d, -f)
                 R = Rotation.from_rotvec(d * math.radians(rng.uniform(-20, 20))).as_matrix() @ R
             else:
-                d = _unit(np.array([-sgn * rng.uniform(0.0, 0.25), rng.uniform(0.0, 0.3), -1.0]))
+                d = unit(np.array([-sgn * rng.uniform(0.0, 0.25), rng.uniform(0.0, 0.3), -1.0]))
                 ext = mverts.max(0) - mverts.min(0)
-                long_axis = R0 @ (np.array([1.0, 0, 0]) if ext[0] >= ext[1] else np.array([0, 1.0, 0]))
+                long_axis = sc.R0 @ (np.array([1.0, 0, 0]) if ext[0] >= ext[1] else np.array([0, 1.0, 0]))
                 if abs(ext[0] - ext[1]) < 0.2 * max(ext[0], ext[1]):
                     a = rng.uniform(0, math.pi)
                     long_axis = np.array([math.cos(a), math.sin(a), 0.0])
-                f = _unit(np.cross(up, long_axis))
+                f = unit(np.cross(_UP, long_axis))
                 if f[1] < 0:
                     f = -f
-                R = _hand_rotation(hf, d, f)
-            g = _find_grasp(hf, tree, normals_w, _Ray(samples_w, d), site_w, R, table_z,
-                            anchors=("palm",) if mode_k == "side" else ("palm", "pinch"),
-                            lift_for_table=mode_k == "side")
-            if g is not None and (grasp is None or g.score > grasp.score):  # type: ignore[attr-defined]
+                R = hand_rotation(hf, d, f)
+            g = find_grasp(hf, tree, sc.normals_w, Ray(sc.samples_w, d), sc.site_w, R, sc.table_z,
+                           anchors=("palm",) if mode_k == "side" else ("palm", "pinch"),
+                           lift_for_table=mode_k == "side")
+            if g is not None and (grasp is None or g.score > grasp.score):
                 grasp = g
-                grasp.mode = mode_k  # type: ignore[attr-defined]
-            if grasp is not None and grasp.score[:2] == (True, True):  # type: ignore[attr-defined]
+                grasp.mode = mode_k
+            if grasp is not None and grasp.score[:2] == (True, True):
                 break
-        if grasp is not None and grasp.ok:  # type: ignore[attr-defined]
+        if grasp is not None and grasp.ok:
             break
     if grasp is None:  # pragma: no cover - every object has a reachable surface
-        raise RuntimeError(f"no grasp found for {spec.obj}")
-    mode = grasp.mode  # type: ignore[attr-defined]
-    Rg, Pg, ci = grasp.R, grasp.P, grasp.closure_index
-    c_grasp = hf.coeffs[ci]
-    d = grasp.d
+        raise RuntimeError(f"no grasp found for {sc.spec.obj}")
+    return grasp
 
-    # ---------------------------------------------------------------- object keyframes (delta)
-    # delta(t): x -> Rd (x - t0) + t0 + od, applied to the object and the attached hand
+
+def _object_motion(sc: _Scene) -> tuple[np.ndarray, np.ndarray]:
+    """The object's motion from rest, ``x -> Rd (x - t0) + t0 + od`` (Rd (T, 3, 3), od (T, 3)),
+    also applied to the attached hand: lift, intent keyframes, put down, smooth noise in between."""
+    rng, sgn, n, at, T = sc.rng, sc.sgn, sc.n, sc.at, len(sc.t)
+    intent = sc.spec.intent
     lift = np.array([sgn * rng.uniform(0.0, 0.06), -rng.uniform(0.03, 0.08), rng.uniform(0.12, 0.22)])
-    times = [a3, a4]
+    times = [at["lift"], at["manip"]]
     rots = [np.eye(3), Rotation.from_rotvec(rng.normal(0, 0.08, 3)).as_matrix()]
     offs = [np.zeros(3), lift]
-    n_key = max(2, int(round(D["manip"] / 80)))
-    key_t = np.linspace(a4, a5, n_key + 1)[1:].round().astype(int)
+    n_key = max(2, int(round(n["manip"] / 80)))
+    key_t = np.linspace(at["manip"], at["place"], n_key + 1)[1:].round().astype(int)
     for j, kt in enumerate(key_t):
         jitter = rng.normal(0, 0.025, 3)
-        if spec.intent in _TO_HEAD and j % 2 == 0:
+        if intent in _TO_HEAD and j % 2 == 0:
             off = np.array([-sgn * 0.04, -0.22, 0.38]) + jitter
             rv = np.array([-rng.uniform(0.5, 1.1), 0.0, 0.0]) + rng.normal(0, 0.1, 3)
-        elif spec.intent in _POUR and j % 2 == 0:
+        elif intent in _POUR and j % 2 == 0:
             off = lift + np.array([-sgn * 0.05, 0.05, 0.05]) + jitter
             rv = np.array([0.0, sgn * rng.uniform(0.6, 1.3), 0.0]) + rng.normal(0, 0.1, 3)
-        elif spec.intent in ("pass", "offhand"):
+        elif intent in ("pass", "offhand"):
             off = lift + np.array([-sgn * rng.uniform(0.10, 0.18), 0.0, 0.02]) + jitter
             rv = np.array([0.0, 0.0, -sgn * rng.uniform(0.2, 0.6)]) + rng.normal(0, 0.1, 3)
-        elif spec.intent == "inspect":
+        elif intent == "inspect":
             off = lift + np.array([0.0, -0.08, 0.08]) + jitter
-            rv = _unit(rng.normal(size=3)) * rng.uniform(0.6, 1.4)
+            rv = unit(rng.normal(size=3)) * rng.uniform(0.6, 1.4)
         else:
             off = lift + jitter
             rv = rng.normal(0, 0.3, 3)
@@ -670,21 +395,28 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     # put down: rotation about the vertical only, so the object rests on the table again
     place_yaw = float(rng.uniform(-0.5, 0.5))
     place_off = np.array([rng.uniform(-0.04, 0.04), rng.uniform(-0.03, 0.03), 0.0])
-    times.append(a6)
-    rots.append(_rz(place_yaw))
+    times.append(at["release"])
+    rots.append(rz(place_yaw))
     offs.append(place_off)
-    Rd, od = _keyframes(T, times, rots, offs)
+    Rd, od = keyframes(T, times, rots, offs)
     # smooth manipulation noise, zero while the object rests on the table
-    env = _ramp(t, a3, a3 + 0.5 * D["lift"]) * _ramp(t, a6, a6 - 0.5 * D["place"])
-    noise_r = _smooth_noise(rng, T, 3, 0.03, 12) * env[:, None]
-    noise_p = _smooth_noise(rng, T, 3, 0.004, 12) * env[:, None]
+    env = (ramp(sc.t, at["lift"], at["lift"] + 0.5 * n["lift"])
+           * ramp(sc.t, at["release"], at["release"] - 0.5 * n["place"]))
+    noise_r = _noise(rng, T, 3, 0.03, 12) * env[:, None]
+    noise_p = _noise(rng, T, 3, 0.004, 12) * env[:, None]
     Rd = np.einsum("nij,njk->nik", Rotation.from_rotvec(noise_r).as_matrix(), Rd)
-    od = od + noise_p
-    # object pose (column convention): R_o = Rd R0, t_o = t0 + od
-    R_o = np.einsum("nij,jk->nik", Rd, R0)
-    t_o = t0 + od
+    return Rd, od + noise_p
 
-    # ---------------------------------------------------------------- active hand
+
+def _active_hand(sc: _Scene, hf: HandFrame, grasp: Grasp, Rd: np.ndarray, od: np.ndarray
+                 ) -> tuple[_Track, float]:
+    """The active hand's track (idle, min-jerk approach arcing up, close in, attached to the
+    object, release, retreat; fingers relaxed -> pre-shape -> grasp -> open) and its nearest
+    vertex's distance to the object at frame 0."""
+    rng, sgn, n, at, t, T = sc.rng, sc.sgn, sc.n, sc.at, sc.t, len(sc.t)
+    t0, table_z = sc.t0, sc.table_z
+    Rg, Pg, d = grasp.R, grasp.P, grasp.d
+    a2 = at["hold"]
     R_h = np.empty((T, 3, 3))
     P_h = np.empty((T, 3))
     R_h[a2:] = np.einsum("nij,jk->nik", Rd[a2:], Rg)
@@ -693,10 +425,10 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
     R_start = Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix() @ Rg
     back = -d.copy()
     back[2] = max(back[2], 0.0)
-    back = _unit(back + np.array([sgn * 0.4, -0.4, 0.0]))
-    P_start = Pg + back * 0.40 + up * rng.uniform(0.03, 0.10)
+    back = unit(back + np.array([sgn * 0.4, -0.4, 0.0]))
+    P_start = Pg + back * 0.40 + _UP * rng.uniform(0.03, 0.10)
     closure0 = hf.coeffs[hf.index(0.1)]  # slightly relaxed open hand
-    obj_tree = cKDTree(mverts @ R0.T + t0)
+    obj_tree = cKDTree(sc.mesh[0] @ sc.R0.T + t0)
     for _ in range(4):
         v0 = hf.verts[hf.index(0.1)] @ R_start.T + P_start
         P_start[2] += max(0.0, table_z + 0.05 - float(v0[:, 2].min()))
@@ -705,127 +437,115 @@ def _make_sequence(spec: _Spec, kits: dict[str, _HandKit], subj: dict, seed: int
         if gap0 >= START_DISTANCE:
             break
         P_start = P_start + back * (START_DISTANCE - gap0 + 0.01)
-    P_pre = Pg - d * 0.06 + up * 0.015
+    P_pre = Pg - d * 0.06 + _UP * 0.015
     # idle then approach (start -> pre-grasp, arcing up), then close in (pre -> grasp)
-    s_app = _minjerk((t - a0) / D["approach"])
-    ia = slice(0, a1)
+    s_app = minjerk((t - at["approach"]) / n["approach"])
+    ia = slice(0, at["close"])
     P_h[ia] = (P_start + s_app[ia, None] * (P_pre - P_start)
-               + up * (0.06 * np.sin(math.pi * s_app[ia]))[:, None])
-    R_h[ia] = _slerp_seq(R_start, Rg, s_app[ia])
-    ib = slice(a1, a2)
-    s_in = _minjerk((t[ib] - a1) / (0.7 * D["close"]))
+               + _UP * (0.06 * np.sin(math.pi * s_app[ia]))[:, None])
+    R_h[ia] = slerp(R_start, Rg, s_app[ia])
+    ib = slice(at["close"], a2)
+    s_in = minjerk((t[ib] - at["close"]) / (0.7 * n["close"]))
     P_h[ib] = P_pre + s_in[:, None] * (Pg - P_pre)
     R_h[ib] = Rg
     # release (open, back off along the rotated approach direction) then retreat
+    a6, a7 = at["release"], at["retreat"]
     d_end = Rd[a6] @ d
-    P_rel = P_h[a6] - d_end * 0.05 + up * 0.01
+    P_rel = P_h[a6] - d_end * 0.05 + _UP * 0.01
     ic = slice(a6, a7)
-    s_out = _minjerk((t[ic] - a6 - 0.3 * D["release"]) / (0.7 * D["release"]))
+    s_out = minjerk((t[ic] - a6 - 0.3 * n["release"]) / (0.7 * n["release"]))
     P_h[ic] = P_h[a6] + s_out[:, None] * (P_rel - P_h[a6])
     R_h[ic] = R_h[a6]
     R_end = Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix() @ R_h[a6]
     P_end = P_start + rng.normal(0, 0.03, 3)
-    v_end = hf.verts[getattr(grasp, 'preshape', 0)] @ R_end.T + P_end
+    v_end = hf.verts[grasp.preshape] @ R_end.T + P_end
     P_end[2] += max(0.0, table_z + 0.05 - float(v_end[:, 2].min()))
     idd = slice(a7, T)
-    s_ret = _minjerk((t[idd] - a7) / D["retreat"])
-    P_h[idd] = P_rel + s_ret[:, None] * (P_end - P_rel) + up * (0.05 * np.sin(math.pi * s_ret))[:, None]
-    R_h[idd] = _slerp_seq(R_h[a6], R_end, s_ret)
+    s_ret = minjerk((t[idd] - a7) / n["retreat"])
+    P_h[idd] = P_rel + s_ret[:, None] * (P_end - P_rel) + _UP * (0.05 * np.sin(math.pi * s_ret))[:, None]
+    R_h[idd] = slerp(R_h[a6], R_end, s_ret)
     # free-motion noise (zero near the object)
-    env_h = np.clip(_ramp(t, a1 - 0.3 * D["approach"], a1 - 0.6 * D["approach"])
-                    + _ramp(t, a7, a7 + 0.5 * D["retreat"]), 0, 1) * _ramp(t, 0, a0)
-    P_h += _smooth_noise(rng, T, 3, 0.006, 15) * env_h[:, None]
-    R_h = np.einsum("nij,njk->nik", Rotation.from_rotvec(_smooth_noise(rng, T, 3, 0.03, 15) * env_h[:, None]).as_matrix(), R_h)
+    a0, a1 = at["approach"], at["close"]
+    env_h = np.clip(ramp(t, a1 - 0.3 * n["approach"], a1 - 0.6 * n["approach"])
+                    + ramp(t, a7, a7 + 0.5 * n["retreat"]), 0, 1) * ramp(t, 0, a0)
+    P_h += _noise(rng, T, 3, 0.006, 15) * env_h[:, None]
+    R_h = np.einsum("nij,njk->nik", Rotation.from_rotvec(_noise(rng, T, 3, 0.03, 15) * env_h[:, None]).as_matrix(), R_h)
     # fingers: relaxed -> open pre-shape -> grasp -> open
-    c_open = hf.coeffs[getattr(grasp, 'preshape', 0)]
+    c_open = hf.coeffs[grasp.preshape]
     pose = np.empty((T, N_COMPS))
-    s_pre = _minjerk((t - a0) / D["approach"])
-    pose[:] = closure0 + s_pre[:, None] * (c_open - closure0)
-    s_close = _minjerk((t - a1 - 0.3 * D["close"]) / (0.7 * D["close"]))
-    pose = pose + s_close[:, None] * (c_grasp - pose)
-    c_rel = hf.coeffs[getattr(grasp, 'preshape', 0)]
-    s_open = _minjerk((t - a6) / (0.6 * D["release"]))
-    pose = pose + s_open[:, None] * (c_rel - pose)
-    finger_env = np.clip(_ramp(t, a1 - 0.2 * D["approach"], a1 - 0.5 * D["approach"])
-                         + _ramp(t, a7, a7 + 0.3 * D["retreat"]), 0, 1) * _ramp(t, 0, a0)
-    pose[:, :8] += _smooth_noise(rng, T, 8, 0.04, 10) * finger_env[:, None] * np.linspace(1, 0.3, 8)
-    hands = {side: (R_h, P_h, pose)}
+    pose[:] = closure0 + s_app[:, None] * (c_open - closure0)
+    s_close = minjerk((t - a1 - 0.3 * n["close"]) / (0.7 * n["close"]))
+    pose = pose + s_close[:, None] * (hf.coeffs[grasp.closure_index] - pose)
+    s_open = minjerk((t - a6) / (0.6 * n["release"]))
+    pose = pose + s_open[:, None] * (c_open - pose)
+    finger_env = np.clip(ramp(t, a1 - 0.2 * n["approach"], a1 - 0.5 * n["approach"])
+                         + ramp(t, a7, a7 + 0.3 * n["retreat"]), 0, 1) * ramp(t, 0, a0)
+    pose[:, :8] += _noise(rng, T, 8, 0.04, 10) * finger_env[:, None] * np.linspace(1, 0.3, 8)
+    return _Track(R_h, P_h, pose), gap0
 
-    # ---------------------------------------------------------------- the other hand
-    of = kits[other].frame(f"{spec.sbj}", subj[other])
-    R_idle = _hand_rotation(of, np.array([0.0, 0.0, -1.0]), np.array([sgn * 0.3, 1.0, 0.0]))
-    # resting on the other side, clear of the object (its size counted) and above the table
-    lateral = 0.30 + radius_o + rng.uniform(0.0, 0.08) + (0.15 if spec.intent in ("pass", "offhand") else 0.0)
-    P_idle = np.array([t0[0] - sgn * lateral, rng.uniform(-0.42, -0.36), 0.0]) - R_idle @ of.palm_centre
+
+def _resting_hand(sc: _Scene, of: HandFrame) -> _Track:
+    """The other hand resting palm-down on the other side, clear of the object (its size
+    counted) and above the table, with smooth noise."""
+    rng, sgn, T = sc.rng, sc.sgn, len(sc.t)
+    R_idle = hand_rotation(of, np.array([0.0, 0.0, -1.0]), np.array([sgn * 0.3, 1.0, 0.0]))
+    lateral = 0.30 + sc.mesh[4] + rng.uniform(0.0, 0.08) + (0.15 if sc.spec.intent in ("pass", "offhand") else 0.0)
+    P_idle = np.array([sc.t0[0] - sgn * lateral, rng.uniform(-0.42, -0.36), 0.0]) - R_idle @ of.palm_centre
     idle_low = float((of.verts[of.index(0.15)] @ R_idle.T)[:, 2].min())
-    P_idle[2] = table_z + 0.035 - idle_low
+    P_idle[2] = sc.table_z + 0.035 - idle_low
     R2 = np.broadcast_to(R_idle, (T, 3, 3)).copy()
-    P2 = P_idle + _smooth_noise(rng, T, 3, 0.004, 25)
-    R2 = np.einsum("nij,njk->nik", Rotation.from_rotvec(_smooth_noise(rng, T, 3, 0.02, 25)).as_matrix(), R2)
+    P2 = P_idle + _noise(rng, T, 3, 0.004, 25)
+    R2 = np.einsum("nij,njk->nik", Rotation.from_rotvec(_noise(rng, T, 3, 0.02, 25)).as_matrix(), R2)
     pose2 = np.broadcast_to(of.coeffs[of.index(0.15)], (T, N_COMPS)).copy()
-    pose2[:, :6] += _smooth_noise(rng, T, 6, 0.03, 20)
-    touch = None
-    if spec.bimanual:
-        touch = _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, normals, table_z)
-        if touch is not None:
-            (tb, te, tr, Rg2, Pg2_local, ci2) = touch
-            # attached pose: world = R_o (Rg2 v + Pg2_local) + t_o (Rg2, Pg2 in the object frame)
-            R_att = np.einsum("nij,jk->nik", R_o, Rg2)
-            P_att = np.einsum("nij,j->ni", R_o, Pg2_local) + t_o
-            w = np.clip(_ramp(t, tb - tr, tb) * _ramp(t, te + tr, te), 0, 1)
-            R2 = _slerp_seq_batch(R2, R_att, w)
-            P2 = P2 + w[:, None] * (P_att - P2)
-            pose2 = pose2 + w[:, None] * (of.coeffs[ci2] - pose2)
-            # keep the transitions above the table (the attached stretch is checked in _touch)
-            moving = np.flatnonzero((w > 0) & (w < 1))
-            if len(moving):
-                ci_t = np.rint(np.interp(w[moving], [0, 1], [of.index(0.15), ci2])).astype(int)
-                low = np.einsum("nvj,nij->nvi", of.verts[ci_t], R2[moving])[:, :, 2].min(axis=1)
-                for _ in range(4):
-                    deficit = np.zeros(T)
-                    deficit[moving] = np.maximum(0.0, table_z + 0.01 - (low + P2[moving, 2]))
-                    if deficit.max() <= 0:
-                        break
-                    env = gaussian_filter1d(maximum_filter1d(deficit, size=21), 4.0)
-                    P2[:, 2] += env * (1.0 - w)  # fades out where the hand is attached
-    hands[other] = (R2, P2, pose2)
-
-    # ---------------------------------------------------------------- contacts
-    contact_obj, present = _contacts(kits, subj, spec, hands, R_o, t_o, mverts)
-    contact_body = np.zeros((T, N_BODY_VERTS), np.int8)
-    for lab in RIGHT_LABELS + LEFT_LABELS:
-        rows = present[:, lab]
-        if rows.any():
-            ids = _body_block(lab)
-            contact_body[np.ix_(np.flatnonzero(rows), ids)] = lab
-
-    # ---------------------------------------------------------------- params
-    data = _pack(spec, kits, subj, hands, R_o, t_o, table_z, T, contact_obj, contact_body, rng)
-    info = {
-        "name": f"{spec.sbj}/{spec.name}", "hand": side, "bimanual": touch is not None,
-        "frames": T, "grasp": [int(a2), int(a6)], "start_gap": float(gap0),
-        "touch": [int(touch[0]), int(touch[1])] if touch is not None else None,
-        "touch_window": [int(touch[0] - touch[2]), int(touch[1] + touch[2])] if touch is not None else None,
-        "closure": float(hf.closures[ci]), "gap": float(grasp.gap), "mode": mode,
-        "table_z": table_z,
-    }
-    return _Sequence(data, info)
+    pose2[:, :6] += _noise(rng, T, 6, 0.03, 20)
+    return _Track(R2, P2, pose2)
 
 
-def _slerp_seq_batch(Ra: np.ndarray, Rb: np.ndarray, w: np.ndarray) -> np.ndarray:
-    out = Ra.copy()
+def _hold(sc: _Scene, of: HandFrame, rest: _Track, touch: _Touch, R_o: np.ndarray, t_o: np.ndarray) -> _Track:
+    """The other hand's track with its hold: from ``rest`` to the object (attached rigidly,
+    fingers closed) and back, the transitions lifted above the table."""
+    t, T, table_z = sc.t, len(sc.t), sc.table_z
+    tb, te, tr = touch.start, touch.end, touch.transition
+    # attached pose: world = R_o (R v + P) + t_o (R, P in the object frame)
+    R_att = np.einsum("nij,jk->nik", R_o, touch.R)
+    P_att = np.einsum("nij,j->ni", R_o, touch.P) + t_o
+    w = np.clip(ramp(t, tb - tr, tb) * ramp(t, te + tr, te), 0, 1)
+    R2 = rest.R.copy()
     m = w > 0
     if m.any():
-        out[m] = _slerp_seq(Ra[m], Rb[m], w[m])
-    return out
+        R2[m] = slerp(rest.R[m], R_att[m], w[m])
+    P2 = rest.P + w[:, None] * (P_att - rest.P)
+    pose2 = rest.pose + w[:, None] * (of.coeffs[touch.closure_index] - rest.pose)
+    # keep the transitions above the table (the attached stretch is checked in _touch)
+    moving = np.flatnonzero((w > 0) & (w < 1))
+    if len(moving):
+        ci_t = np.rint(np.interp(w[moving], [0, 1], [of.index(0.15), touch.closure_index])).astype(int)
+        low = np.einsum("nvj,nij->nvi", of.verts[ci_t], R2[moving])[:, :, 2].min(axis=1)
+        for _ in range(4):
+            deficit = np.zeros(T)
+            deficit[moving] = np.maximum(0.0, table_z + 0.01 - (low + P2[moving, 2]))
+            if deficit.max() <= 0:
+                break
+            env = gaussian_filter1d(maximum_filter1d(deficit, size=21), 4.0)
+            P2[:, 2] += env * (1.0 - w)  # fades out where the hand is attached
+    return _Track(R2, P2, pose2)
 
 
-def _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, normals, table_z):
-    """The other hand's grasp for a stretch of the manipulation phase, in the object frame.
+@dataclass
+class _Hand:
+    """A hand in a sequence: its side's kit, the subject's hand in its local frame, its track."""
 
-    Returns (tb, te, transition, R (object frame), P (object frame), closure index) or None.
-    """
-    T = len(t)
+    kit: HandKit
+    frame: HandFrame
+    track: _Track
+
+
+def _touch(sc: _Scene, of: HandFrame, active: _Hand, R_o: np.ndarray, t_o: np.ndarray) -> _Touch | None:
+    """The other hand's grasp (hand frame ``of``) for a stretch of the manipulation phase, in
+    the object frame, clear of the ``active`` hand and above the table; None when none is found
+    or the phase is too short."""
+    rng, a4, a5 = sc.rng, sc.at["manip"], sc.at["place"]
+    samples, normals = sc.mesh[2], sc.mesh[3]
     span = a5 - a4
     tr = max(4, min(60, int(round(0.15 * span))))
     dur = max(8, min(360, int(round(0.35 * span))))
@@ -838,39 +558,39 @@ def _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, 
     # work in the object's local frame
     tree = cKDTree(samples)
     ctr = samples.mean(0)
-    rad = float(np.linalg.norm(samples - ctr, axis=1).max())
     # active hand vertices in the object frame (obstacle)
+    hk, hf, (R_h, P_h, pose) = active.kit, active.frame, active.track
     act_world = hk.forward(Rotation.from_matrix(R_h[tm]).as_rotvec()[None], pose[tm][None],
                            hk.transl(R_h[tm], P_h[tm], hf.J0)[None], hf.template)[0]
     act_local = (act_world - to) @ Ro
     obstacles = cKDTree(act_local)
-    sgn_other = -1.0 if spec.hand == "right" else 1.0
-    u_act = _unit(act_local.mean(0) - ctr)
-    up_l = Ro.T @ np.array([0.0, 0.0, 1.0])
+    sgn_other = -sc.sgn
+    u_act = unit(act_local.mean(0) - ctr)
+    up_l = Ro.T @ _UP
     found = None
     for attempt in range(16):
         if attempt < 6:
             # from the other hand's side of the body (world), then into the object frame
             az = rng.uniform(-0.6, 0.6)
-            d_l = Ro.T @ _unit(np.array([-sgn_other * math.cos(az), math.sin(az), rng.uniform(-0.3, 0.1)]))
+            d_l = Ro.T @ unit(np.array([-sgn_other * math.cos(az), math.sin(az), rng.uniform(-0.3, 0.1)]))
         else:
             # any direction that comes at the object from away from the active hand, not from below
-            d_l = _unit(rng.normal(size=3))
+            d_l = unit(rng.normal(size=3))
             if d_l @ u_act < 0.2 or (Ro @ d_l)[2] > 0.1:
                 continue
         ref = up_l if abs(up_l @ d_l) < 0.9 else Ro.T[:, 0]
-        f_l = _unit(np.cross(ref, d_l))
-        Rl = _hand_rotation(of, d_l, f_l)
+        f_l = unit(np.cross(ref, d_l))
+        Rl = hand_rotation(of, d_l, f_l)
         if (Rl @ of.thumb_dir) @ up_l < 0:
-            Rl = _hand_rotation(of, d_l, -f_l)
-        g = _find_grasp(of, tree, normals, _Ray(samples, d_l), ctr + rng.normal(0, 0.01, 3), Rl, -np.inf,
-                        preshapes=(0.0, 0.25), anchors=("palm", "pinch"), obstacles=obstacles)
-        if g is not None and g.ok and g.n_close >= 3:  # type: ignore[attr-defined]
+            Rl = hand_rotation(of, d_l, -f_l)
+        g = find_grasp(of, tree, normals, Ray(samples, d_l), ctr + rng.normal(0, 0.01, 3), Rl, -np.inf,
+                       preshapes=(0.0, 0.25), anchors=("palm", "pinch"), obstacles=obstacles)
+        if g is not None and g.ok and g.n_close >= 3:
             # attached to the object over the stretch, the hand must stay above the table
             fr = np.linspace(tb - tr, te + tr, 9).round().astype(int)
             local = of.verts[g.closure_index] @ g.R.T + g.P
-            zmin = float(np.einsum("vj,nij->nvi", local, R_o[fr])[:, :, 2].min(axis=1).__add__(t_o[fr, 2]).min())
-            if zmin < table_z + 0.01:
+            zmin = float((np.einsum("vj,nij->nvi", local, R_o[fr])[:, :, 2].min(axis=1) + t_o[fr, 2]).min())
+            if zmin < sc.table_z + 0.01:
                 continue
             if found is None or g.n_close > found.n_close:
                 found = g
@@ -878,7 +598,7 @@ def _touch(spec, rng, t, a4, a5, of, hk, hf, R_o, t_o, R_h, P_h, pose, samples, 
                 break
     if found is None:
         return None
-    return tb, te, tr, found.R, found.P, found.closure_index
+    return _Touch(tb, te, tr, found.R, found.P, found.closure_index)
 
 
 def _body_block(label: int) -> np.ndarray:
@@ -949,9 +669,18 @@ def _contacts(kits, subj, spec, hands, R_o, t_o, mverts):
     return labels, present
 
 
-def _pack(spec, kits, subj, hands, R_o, t_o, table_z, T, contact_obj, contact_body, rng) -> dict:
+def _pack(sc: _Scene, kits: dict[str, HandKit], subj: dict, hands: dict[str, _Track], R_o: np.ndarray,
+          t_o: np.ndarray, contact_obj: np.ndarray, present: np.ndarray) -> dict:
+    """The sequence's GRAB dict (module docstring): hand and body parameters, object and
+    table poses, contact labels (``present`` (T, 56): the labels touching per frame)."""
+    spec, rng, T, table_z = sc.spec, sc.rng, len(sc.t), sc.table_z
     gender = spec.gender
     sbj = spec.sbj
+    contact_body = np.zeros((T, N_BODY_VERTS), np.int8)
+    for lab in RIGHT_LABELS + LEFT_LABELS:
+        rows = present[:, lab]
+        if rows.any():
+            contact_body[np.ix_(np.flatnonzero(rows), _body_block(lab))] = lab
     hand_params = {}
     full = {}
     for side in ("right", "left"):
@@ -967,10 +696,10 @@ def _pack(spec, kits, subj, hands, R_o, t_o, table_z, T, contact_obj, contact_bo
             "transl": tr.astype(np.float64), "fullpose": fp.astype(np.float64),
         }
     # body: standing behind the table edge, facing +y (SMPL-X is y-up, facing +z)
-    R_body = _rz(math.pi) @ Rotation.from_rotvec([math.pi / 2, 0, 0]).as_matrix()
+    R_body = rz(math.pi) @ Rotation.from_rotvec([math.pi / 2, 0, 0]).as_matrix()
     # (only shapes matter for the body: a constant pose per sequence keeps the files small)
     body_go = np.tile(Rotation.from_matrix(R_body).as_rotvec(), (T, 1))
-    body_tr = np.array([0.0, -0.62, 0.93]) + _smooth_noise(rng, T, 3, 0.01, 30)
+    body_tr = np.array([0.0, -0.62, 0.93]) + _noise(rng, T, 3, 0.01, 30)
     body_pose = np.tile(rng.normal(0, 0.1, 63), (T, 1))
     jaw = np.zeros((T, 3))
     leye = np.zeros((T, 3))
@@ -1093,7 +822,7 @@ def write_grab_root(out: str | os.PathLike, *, subjects: int = 2, sequences_per_
 
     seq_infos = []
     with _torch_threads(1):
-        kits = {side: _HandKit(side, mano_dir) for side in ("right", "left")}
+        kits = {side: HandKit(side, mano_dir) for side in ("right", "left")}
         # subjects: hand templates (seeded shape) and a body mesh
         bv, bf = body_mesh()
         subj_templates = {}

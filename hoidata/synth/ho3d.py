@@ -49,6 +49,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import objects as O
+from .files import write_obj
 from .motion import minjerk, slerp, smooth_noise, unit
 
 __all__ = ["write_ho3d_root", "YCB_LABELS", "TRAIN_SEQUENCES", "EVAL_SEQUENCES", "ycb_mesh", "write_obj"]
@@ -125,18 +126,6 @@ def ycb_mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
     v = v - (v.min(0) + v.max(0)) / 2
     v = np.round(v, 6) + 0.0  # + 0.0: no negative zeros
     return v, f
-
-
-def write_obj(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) -> None:
-    """Plain Wavefront OBJ (``v x y z`` with 6 decimals, 1-based ``f a b c``); equal meshes give equal bytes."""
-    lines = ["# hoi synthetic YCB stand-in"]
-    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.asarray(vertices, float)]
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in np.asarray(faces, np.int64)]
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("\n".join(lines) + "\n", encoding="ascii")
-    os.replace(tmp, path)
 
 
 def _corners(v: np.ndarray) -> np.ndarray:

@@ -18,9 +18,9 @@ Conventions of every mesh returned by :func:`object_mesh`:
   target 30,000, like GRAB's contact meshes), with near-uniform vertex spacing
   (every primitive is tessellated from one target edge length).
 
-``TEST_OBJECTS`` / ``VAL_OBJECTS`` / ``TRAIN_OBJECTS`` are the TOCH/HST-Net split by object
-(docs/formats.md). :func:`grasp_hint` gives a plausible grasp site and approach mode per
-object for the motion generator.
+``TEST_OBJECTS`` / ``VAL_OBJECTS`` / ``TRAIN_OBJECTS`` and :func:`split_of` are the default
+split by object (:mod:`hoidata.splits`). :func:`grasp_hint` gives a plausible grasp site and
+approach mode per object for the motion generator.
 """
 
 from __future__ import annotations
@@ -31,6 +31,8 @@ from typing import Callable
 
 import numpy as np
 import trimesh
+
+from ..splits import GRAB_TEST_OBJECTS, GRAB_VAL_OBJECTS, grab_split_of as split_of
 
 __all__ = [
     "OBJECT_NAMES",
@@ -57,21 +59,12 @@ OBJECT_NAMES: tuple[str, ...] = (
     "toothpaste", "toruslarge", "torusmedium", "torussmall", "train", "watch", "waterbottle",
     "wineglass",
 )
-TEST_OBJECTS: tuple[str, ...] = ("mug", "wineglass", "camera", "binoculars", "fryingpan", "toothpaste")
-VAL_OBJECTS: tuple[str, ...] = ("apple", "toothbrush", "elephant", "hand")
+TEST_OBJECTS = GRAB_TEST_OBJECTS
+VAL_OBJECTS = GRAB_VAL_OBJECTS
 TRAIN_OBJECTS: tuple[str, ...] = tuple(n for n in OBJECT_NAMES if n not in TEST_OBJECTS + VAL_OBJECTS)
 
 SMALL_TARGET, SMALL_RANGE = 2500, (1000, 4000)
 FULL_TARGET, FULL_RANGE = 30000, (20000, 50000)
-
-
-def split_of(name: str) -> str:
-    """``"test"``, ``"val"`` or ``"train"`` for an object name (the TOCH / HST-Net split by object)."""
-    if name in TEST_OBJECTS:
-        return "test"
-    if name in VAL_OBJECTS:
-        return "val"
-    return "train"
 
 
 # =========================================================================== primitives
