@@ -5,7 +5,9 @@ A checkpoint (``RUN/last.pt``, ``RUN/best.pt``, written by :mod:`hstnet.train`) 
 builds), ``template`` (the rest hand, ``(778, 3)``, metres), ``train_config`` (the run's
 :class:`hstnet.train.TrainConfig` as a dict) and the optimiser and RNG state of the run.
 Files are read with torch's restricted unpickler only (``weights_only=True``); the model's
-config is checked against its weights before anything is allocated.
+config is checked against its weights before anything is allocated. An HST-Net config
+written with the switches ``residual``, ``base_sigma`` and ``base_mix`` (no ``base``) is read
+as the ``base`` they describe (:func:`hstnet_config`).
 """
 
 from __future__ import annotations
@@ -98,6 +100,34 @@ def _check_config_fits_weights(ckpt: dict, config: dict, path) -> None:
                        f"{held / 1e6:,.1f} MB of weights (refused before building it)")
 
 
+#: The HST-Net switches that ``HSTNetConfig.base`` replaces, with the defaults they had.
+_SWITCHES = {"residual": True, "base_sigma": 0.0, "base_mix": False}
+
+
+def hstnet_config(config: dict, path: str = "checkpoint") -> dict:
+    """A checkpoint's HST-Net ``model_config`` as the fields of :class:`hstnet.model.HSTNetConfig`.
+
+    Keys it lacks take the dataclass defaults (the behaviour it was trained with), not a
+    preset's. A config with the switches ``residual``, ``base_sigma``, ``base_mix`` and no
+    ``base`` gets the base they computed: ``residual=False`` -> ``"none"``; else
+    ``base_mix=True`` -> ``"mix"``; else ``base_sigma > 0`` -> ``"lowpass"`` with that sigma;
+    else ``"input"`` (docs/hstnet.md). The network it builds has the same tensors and
+    outputs as the one the checkpoint was written from.
+    """
+    from .model import HSTNetConfig
+
+    config = dict(config)
+    if "base" not in config and any(k in config for k in _SWITCHES):
+        residual, sigma, mix = (config.pop(k, default) for k, default in _SWITCHES.items())
+        if isinstance(sigma, bool) or not isinstance(sigma, (int, float)) or not math.isfinite(sigma):
+            raise HoiError(f"{path}: field 'model_config': base_sigma is {sigma!r}, not a finite number")
+        if mix and not residual:
+            raise HoiError(f"{path}: field 'model_config': base_mix=True with residual=False builds no HST-Net")
+        base = "none" if not residual else "mix" if mix else "lowpass" if sigma > 0 else "input"
+        config.update(base=base, base_sigma=sigma if base == "lowpass" else None)
+    return {**HSTNetConfig().to_dict(), **config}
+
+
 def model_from_checkpoint(ckpt: dict, path: str = "checkpoint"):
     """Rebuild the model of a checkpoint and load its weights."""
     for key in ("model_name", "model_config", "model", "template"):
@@ -111,11 +141,7 @@ def model_from_checkpoint(ckpt: dict, path: str = "checkpoint"):
                        f"(available: {', '.join(sorted(available_models()))})")
     config = dict(ckpt["model_config"])
     if ckpt["model_name"] == "hstnet":
-        # fields added after the checkpoint was written take HSTNetConfig's defaults (the
-        # behaviour it was trained with), not today's preset values
-        from .model import HSTNetConfig
-
-        config = {**HSTNetConfig().to_dict(), **config}
+        config = hstnet_config(config, path)
     _check_config_fits_weights(ckpt, config, path)
     try:
         model, _ = build_model(ckpt["model_name"], config, template)

@@ -15,14 +15,14 @@ Motion Reconstruction"):
   (Eqs. 4-5); ``short-long`` and ``long-only`` are the Tab. 4 ablations.
 - :class:`ReconstructionDecoder` - the frame feature repeated per vertex, concatenated
   with R, four shared PointNet-style MLP blocks down to 16, a linear layer to 3.
-- :class:`MixGate` (CPU presets, not in the paper) - per window, how much to smooth:
-  the weights of the low-pass tracks and the window mean the correction is added to
-  (``base_mix``, docs/hstnet.md).
+
+What the decoder's output is added to (``base``) and the low-passed tracks it reads beside
+R (``decoder_lowpass``) are not in the paper: :mod:`hstnet.bases`, docs/hstnet.md.
 
 Input: the hand-centric representation R = (closest-point offset c_i, perturbed vertex
 h_i) of each frame (Eq. 1), in a normalised frame: centred per window on the mean of
 the object's posed centroid over the window, divided by ``scale`` (0.1 m). The output
-is the refined vertex position; with ``residual=True`` (default, see docs/hstnet.md) the
+is the refined vertex position; with ``base="input"`` (default, see docs/hstnet.md) the
 last linear layer predicts the correction added to h_i.
 
 Everything is batched over (batch x frames): no Python loop over points or frames. The
@@ -38,6 +38,8 @@ from dataclasses import asdict, dataclass, field, replace
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+from .bases import CorrectionBase
 
 
 @dataclass
@@ -61,10 +63,9 @@ class HSTNetConfig:
     bin_size: int = 5                      # T'
     dropout: float = 0.1
     decoder_dims: tuple = (256, 128, 64, 16)
-    residual: bool = True
-    base_sigma: float = 0.0                # frames; > 0: the residual is added to a Gaussian low-pass of the input
+    base: str = "input"                    # none | input | lowpass | mix: what the decoder's output is added to (bases.py)
+    base_sigma: float | None = None        # frames; base="lowpass" only: the sigma of its Gaussian low-pass
     decoder_lowpass: tuple = ()            # frames; per sigma, the decoder also reads (low-passed h_i - h_i)
-    base_mix: bool = False                 # True: the base is a learned mix of those low-passes and the window mean
     scale: float = 0.1                     # metres per normalised unit
     frame: str = "window"                  # window: centred per window; object: each frame in the object's frame
     norm: bool = True                      # LayerNorm in the shared point MLPs
@@ -86,10 +87,10 @@ PRESETS = {
     "paper": HSTNetConfig(),
     "tiny": HSTNetConfig(spatial_dims=(16, 32, 64, 64), neighbours=8, grouping="template", d_model=64, heads=4,
                          ff=128, layers=2, decoder_dims=(64, 32, 16, 16), dropout=0.0, norm=False, frame="object",
-                         base_sigma=4.0, decoder_lowpass=(1.0, 2.0, 4.0, 8.0), base_mix=True),
+                         base="mix", decoder_lowpass=(1.0, 2.0, 4.0, 8.0)),
     "small": HSTNetConfig(spatial_dims=(32, 64, 128, 128), neighbours=12, grouping="template", d_model=128,
                           heads=8, ff=512, layers=3, decoder_dims=(128, 64, 32, 16), dropout=0.05, norm=False,
-                          frame="object", base_sigma=4.0, decoder_lowpass=(1.0, 2.0, 4.0, 8.0), base_mix=True),
+                          frame="object", base="mix", decoder_lowpass=(1.0, 2.0, 4.0, 8.0)),
 }
 
 
@@ -312,40 +313,6 @@ class ReconstructionDecoder(nn.Module):
         return self.head(rest(h))
 
 
-class MixGate(nn.Module):
-    """Per window, how much to smooth: logits over the candidate tracks from how far each
-    low-pass departs from the window mean (mean over frames and vertices, in cm, and its
-    log). A still hand's low-passes all sit on its mean (only noise is left), a moving
-    hand's do not; a small MLP on these few numbers tells the two apart far sooner than
-    the per-vertex decoder learns it (docs/hstnet.md)."""
-
-    def __init__(self, n_lowpass: int, n_tracks: int, to_cm: float, hidden: int = 32):
-        super().__init__()
-        self.to_cm = to_cm  # normalised units -> cm
-        self.mlp = nn.Sequential(nn.Linear(2 * n_lowpass, hidden), nn.ReLU(), nn.Linear(hidden, n_tracks))
-        nn.init.zeros_(self.mlp[-1].weight)
-        nn.init.zeros_(self.mlp[-1].bias)
-
-    def forward(self, tracks: list[torch.Tensor]) -> torch.Tensor:
-        # tracks: the low-passes then the window mean, each (B, T, V, 3) in normalised units
-        mean = tracks[-1]
-        spread = torch.stack([(tr - mean).norm(dim=-1).mean(dim=(1, 2)) for tr in tracks[:-1]], dim=-1)
-        spread = spread * self.to_cm
-        return self.mlp(torch.cat([spread, spread.clamp_min(1e-4).log()], dim=-1))  # (B, K)
-
-
-def gaussian_lowpass(x: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Gaussian filter along time of ``x (B, T, ...)``: sigma in frames, edges replicated,
-    kernel cut at 4 sigma (as ``scipy.ndimage.gaussian_filter1d(mode="nearest")``)."""
-    radius = max(1, int(4 * sigma + 0.5))
-    k = torch.exp(-0.5 * (torch.arange(-radius, radius + 1, dtype=x.dtype, device=x.device) / sigma) ** 2)
-    k = (k / k.sum()).view(1, 1, -1)
-    b, t = x.shape[:2]
-    flat = x.reshape(b, t, -1).transpose(1, 2).reshape(-1, 1, t)             # (B*rest, 1, T)
-    out = F.conv1d(F.pad(flat, (radius, radius), mode="replicate"), k)
-    return out.reshape(b, -1, t).transpose(1, 2).reshape(x.shape)
-
-
 class HSTNet(nn.Module):
     """The whole network: hand-centric R -> spatial -> temporal -> decoder -> coarse vertices."""
 
@@ -361,13 +328,9 @@ class HSTNet(nn.Module):
             raise ValueError(f"spatial must be hierarchical or pointnet, got {cfg.spatial!r}")
         self.spatial = enc(cfg, in_dim, template)
         self.temporal = HierarchicalTemporalEncoder(cfg)
-        if cfg.base_mix and not (cfg.residual and cfg.decoder_lowpass):
-            raise ValueError("base_mix needs residual=True and at least one decoder_lowpass sigma")
-        n_low = len(cfg.decoder_lowpass) + (1 if cfg.base_mix else 0)   # + the window mean
-        # with base_mix the head also gives one mixing logit per candidate base
-        self.decoder = ReconstructionDecoder(cfg, in_dim + 3 * n_low, 3 + (n_low if cfg.base_mix else 0))
-        if cfg.base_mix:
-            self.mix_gate = MixGate(len(cfg.decoder_lowpass), n_low, cfg.scale / 0.01)
+        self.base = CorrectionBase(cfg.base, cfg.base_sigma, cfg.decoder_lowpass, cfg.scale)
+        self.decoder = ReconstructionDecoder(cfg, in_dim + 3 * self.base.n_tracks, 3 + self.base.n_logits)
+        self.mix_gate = self.base.gate()  # base="mix" only (None: no parameters)
 
     #: forward() also takes the object's per-frame pose (see :func:`run_model`)
     uses_object_pose = True
@@ -402,32 +365,13 @@ class HSTNet(nn.Module):
         ``rotation (B,T,3,3)``, ``translation (B,T,3)`` (row convention) -> ``(B,T,V,3)`` m."""
         b, t, v, _ = verts_in.shape
         x, f = self.normalise(verts_in, feat_in, centre, rotation, translation)
-        r = torch.cat([f, x], dim=-1)                                  # R: (offset, vertex)
-        s = self.spatial(x.reshape(b * t, v, 3), r.reshape(b * t, v, -1)).reshape(b, t, -1)
-        s = self.temporal(s)
-        # each low-pass once: the base is usually one of the decoder's scales too (and is
-        # not used at all with base_mix)
-        base = set() if self.cfg.base_mix else {self.cfg.base_sigma}
-        low = {sg: gaussian_lowpass(x, sg) for sg in {*self.cfg.decoder_lowpass, *base} if sg > 0}
-        tracks = [low[sg] for sg in self.cfg.decoder_lowpass]
-        if self.cfg.base_mix:
-            tracks.append(x.mean(dim=1, keepdim=True).expand_as(x))   # the window mean: a still hand's best estimate
-        if tracks:
-            # multi-scale temporal context per vertex: how far each vertex is from its own
-            # low-passed track, in units of 1 cm (the size of the noise it has to undo)
-            r = torch.cat([r] + [(tr - x) * (self.cfg.scale / 0.01) for tr in tracks], dim=-1)
-        out = self.decoder(s, r)
-        if self.cfg.base_mix:
-            # how much to smooth: a softmax over the candidate tracks, from the window's
-            # motion (MixGate) plus a per-vertex, per-frame term from the decoder (both
-            # zero-initialised: an even mix to start), see docs/hstnet.md
-            logits = out[..., 3:] + self.mix_gate(tracks)[:, None, None, :]
-            w = torch.softmax(logits, dim=-1)
-            out = out[..., :3] + (torch.stack(tracks, dim=-1) * w[..., None, :]).sum(dim=-1)
-        elif self.cfg.residual:
-            # the correction is added to the input, or (base_sigma > 0) to its temporal
-            # low-pass: see docs/hstnet.md, "What the decoder's output is relative to"
-            out = out + (low[self.cfg.base_sigma] if self.cfg.base_sigma > 0 else x)
+        r = torch.cat([f, x], dim=-1)                                  # R (Eq. 1): (offset, vertex)
+        s = self.spatial(x.reshape(b * t, v, 3), r.reshape(b * t, v, -1)).reshape(b, t, -1)  # Eqs. 2-3
+        s = self.temporal(s)                                           # Eqs. 4-5
+        # the decoder on (S, R) and the base its output is added to (not in the paper: hstnet.bases)
+        tracks = self.base.tracks(x)
+        out = self.decoder(s, self.base.decoder_input(r, x, tracks))
+        out = self.base.add(out, tracks, self.mix_gate)
         return self.denormalise(out, centre, rotation, translation)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -17,7 +18,8 @@ from click.testing import CliRunner
 from cli import cli
 from hoidata.perturb import mode_sigmas
 from hoidata.torchdata import ChunkAwareSampler, WindowDataset
-from hstnet.model import (gaussian_lowpass, HierarchicalTemporalEncoder, HSTNet, PointNetSpatialEncoder, ReconstructionDecoder,
+from hstnet.bases import gaussian_lowpass
+from hstnet.model import (HierarchicalTemporalEncoder, HSTNet, PointNetSpatialEncoder, ReconstructionDecoder,
                           SpatialBlock, ball_query, farthest_point_sample, preset)
 from hstnet.checkpoint import load_checkpoint
 from hstnet.train import TrainConfig, build_parser, train
@@ -85,10 +87,10 @@ def test_shapes_through_every_block(name, template):
         s2 = net.temporal(s.reshape(b, t, -1))
         assert s2.shape == (b, t, cfg.d_model)
         lows = [gaussian_lowpass(xn, sg) - xn for sg in cfg.decoder_lowpass]
-        if cfg.base_mix:  # the window mean is one more track; the head adds a logit per track
+        if cfg.base == "mix":  # the window mean is one more track; the head adds a logit per track
             lows.append(xn.mean(dim=1, keepdim=True) - xn)
         out = net.decoder(s2, torch.cat([r] + lows, -1))
-        assert out.shape == (b, t, v, 3 + (len(lows) if cfg.base_mix else 0))
+        assert out.shape == (b, t, v, 3 + (len(lows) if cfg.base == "mix" else 0))
         assert net(x, feat, torch.zeros(b, 3), R, tr).shape == (b, t, v, 3)
     if name == "paper":
         assert cfg.d_model == 256 and cfg.heads == 8 and cfg.ff == 1024 and cfg.layers == 4 and cfg.bin_size == 5
@@ -121,7 +123,7 @@ def _pose(b: int, t: int, random: bool = False):
 def test_residual_net_starts_as_identity(template, frame):
     """Zero head, no low-pass: the output is the input, whatever the object's pose (the
     object frame's normalisation and its inverse cancel)."""
-    net = HSTNet(preset("tiny", frame=frame, base_sigma=0.0, base_mix=False), template).eval()
+    net = HSTNet(preset("tiny", frame=frame, base="input"), template).eval()
     x = torch.randn(2, 30, 778, 3) * 0.05
     with torch.no_grad():
         out = net(x, torch.randn(2, 30, 778, 3) * 0.01, torch.zeros(2, 3), *_pose(2, 30, random=True))
@@ -129,11 +131,11 @@ def test_residual_net_starts_as_identity(template, frame):
 
 
 def test_fixed_base_starts_as_object_frame_smoothing(template):
-    """Without base_mix the correction is added to a Gaussian low-pass (base_sigma) of the
+    """base='lowpass': the correction is added to a Gaussian low-pass (base_sigma) of the
     input in the object's frame: at initialisation the output is that, computed with scipy."""
     from scipy.ndimage import gaussian_filter1d
 
-    cfg = preset("tiny", base_mix=False)
+    cfg = preset("tiny", base="lowpass", base_sigma=4.0)
     net = HSTNet(cfg, template).eval()
     x = torch.randn(1, 30, 778, 3, dtype=torch.float64) * 0.05
     R, t = (a.double() for a in _pose(1, 30, random=True))
@@ -153,12 +155,12 @@ def _object_frame_reference(x, R, t, tracks_fn):
 
 
 def test_base_mix_starts_as_even_mix_and_can_pick_the_window_mean(template):
-    """base_mix: zero head -> the even mix of the object-frame Gaussian low-passes (scipy) and
+    """base='mix': zero head -> the even mix of the object-frame Gaussian low-passes (scipy) and
     the window mean; a large logit on the last candidate -> exactly the window mean."""
     from scipy.ndimage import gaussian_filter1d
 
     cfg = preset("tiny")  # the CPU presets mix
-    assert cfg.base_mix
+    assert cfg.base == "mix" and cfg.base_sigma is None
     net = HSTNet(cfg, template).double().eval()
     x = torch.randn(1, 30, 778, 3, dtype=torch.float64) * 0.05
     R, t = (a.double() for a in _pose(1, 30, random=True))
@@ -174,9 +176,28 @@ def test_base_mix_starts_as_even_mix_and_can_pick_the_window_mean(template):
     np.testing.assert_allclose(out[0].numpy(), tracks[-1], atol=1e-9)
 
 
-def test_base_mix_needs_lowpass_candidates(template):
-    with pytest.raises(ValueError, match="base_mix"):
-        HSTNet(preset("tiny", base_mix=True, decoder_lowpass=()), template)
+@pytest.mark.parametrize("overrides, message", [
+    ({"base": "mix", "decoder_lowpass": ()}, "base='mix' needs at least one decoder_lowpass"),
+    ({"base": "lowpass"}, "base='lowpass' needs base_sigma > 0"),
+    ({"base": "lowpass", "base_sigma": 0.0}, "base='lowpass' needs base_sigma > 0"),
+    ({"base": "mix", "base_sigma": 4.0}, "base_sigma is used only with base='lowpass', not base='mix'"),
+    ({"base": "input", "base_sigma": 4.0}, "base_sigma is used only with base='lowpass'"),
+    ({"base": "residual"}, "base must be one of none, input, lowpass, mix"),
+    ({"decoder_lowpass": (1.0, 0.0)}, "decoder_lowpass sigmas must be > 0"),
+])
+def test_base_parameters_are_checked(template, overrides, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        HSTNet(preset("tiny", **overrides), template)
+
+
+def test_base_none_predicts_positions_outright(template):
+    """base='none': the output is the decoder's output itself; with a zero head, the window's
+    normalisation undone on zeros (the window centre), whatever the input."""
+    net = HSTNet(preset("tiny", base="none", frame="window"), template).eval()
+    centre = torch.tensor([[0.1, -0.2, 0.3]])
+    with torch.no_grad():
+        out = net(torch.randn(1, 30, 778, 3) * 0.05, torch.randn(1, 30, 778, 3) * 0.01, centre, *_pose(1, 30))
+    torch.testing.assert_close(out, centre[:, None, None, :].expand_as(out), atol=0, rtol=0)
 
 
 @pytest.fixture(scope="module")
@@ -215,7 +236,7 @@ def test_overfits_a_window(tstore, template):
     ds = WindowDataset(tstore, "train", "perturbed/balanced")
     batch = {k: torch.as_tensor(ds[0][k][None, :10])
              for k in ("verts_in", "feat_in", "verts_gt", "object_centre", "rotation", "translation")}
-    net = HSTNet(preset("tiny", residual=False, norm=True, window=10, base_mix=False), template)
+    net = HSTNet(preset("tiny", base="none", norm=True, window=10), template)
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     losses = []
     for _ in range(250):
@@ -283,18 +304,90 @@ def test_ddp_two_processes_on_cpu(tstore, tmp_path):
 
 
 def test_checkpoint_from_before_new_config_fields_loads_as_trained(template):
-    """A tiny checkpoint written before frame/base_sigma/decoder_lowpass existed rebuilds
-    with their literal-paper defaults (what it was trained with), not today's preset."""
+    """A tiny checkpoint written before frame/base_sigma/decoder_lowpass/base_mix existed
+    rebuilds with HSTNetConfig's defaults (what it was trained with), not today's preset."""
     from hstnet.checkpoint import model_from_checkpoint
 
-    old = HSTNet(preset("tiny", frame="window", base_sigma=0.0, decoder_lowpass=(), base_mix=False), template)
-    cfg = {"preset": "tiny", **old.cfg.to_dict()}
-    for key in ("frame", "base_sigma", "decoder_lowpass", "base_mix"):
+    old = HSTNet(preset("tiny", frame="window", base="input", decoder_lowpass=()), template)
+    cfg = {"preset": "tiny", **old.cfg.to_dict(), "residual": True}
+    for key in ("frame", "base", "base_sigma", "decoder_lowpass"):
         del cfg[key]
     ckpt = {"model_name": "hstnet", "model_config": cfg, "model": old.state_dict(), "template": template}
     net = model_from_checkpoint(ckpt)
-    assert net.cfg.frame == "window" and net.cfg.base_sigma == 0 and net.cfg.decoder_lowpass == ()
-    assert net.cfg.base_mix is False
+    assert net.cfg.frame == "window" and net.cfg.base == "input" and net.cfg.base_sigma is None
+    assert net.cfg.decoder_lowpass == ()
+
+
+def _switches_config(residual, base_sigma, base_mix, decoder_lowpass):
+    """A tiny HST-Net model_config as checkpoints wrote it with the four switches (by hand)."""
+    cfg = {"preset": "tiny", **preset("tiny").to_dict()}
+    del cfg["base"]
+    cfg.update(residual=residual, base_sigma=base_sigma, base_mix=base_mix, decoder_lowpass=list(decoder_lowpass))
+    return cfg
+
+
+@pytest.mark.parametrize("residual, base_sigma, base_mix, decoder_lowpass, base, sigma", [
+    (True, 4.0, True, [1.0, 2.0, 4.0, 8.0], "mix", None),       # the tiny and small presets
+    (True, 0.0, False, [], "input", None),                       # the paper preset
+    (True, 4.0, False, [1.0, 2.0, 4.0, 8.0], "lowpass", 4.0),
+    (True, 3.0, False, [], "lowpass", 3.0),
+    (True, -1.0, False, [2.0], "input", None),                   # sigma <= 0 added the correction to the input
+    (False, 4.0, False, [1.0, 2.0], "none", None),
+    (False, 0.0, False, [], "none", None),
+])
+def test_checkpoint_switches_map_to_one_base(residual, base_sigma, base_mix, decoder_lowpass, base, sigma):
+    from hstnet.checkpoint import hstnet_config
+
+    old = _switches_config(residual, base_sigma, base_mix, decoder_lowpass)
+    new = hstnet_config(old)
+    assert new["base"] == base and new["base_sigma"] == sigma
+    assert not {"residual", "base_mix"} & set(new)
+    assert {k: v for k, v in new.items() if k not in ("base", "base_sigma")} == \
+        {k: v for k, v in old.items() if k not in ("residual", "base_sigma", "base_mix")}
+
+
+def test_checkpoint_switches_that_built_no_model_are_refused():
+    from hoidata.errors import HoiError
+    from hstnet.checkpoint import hstnet_config
+
+    with pytest.raises(HoiError, match=r"^ck\.pt: field 'model_config': base_mix=True with residual=False"):
+        hstnet_config(_switches_config(False, 4.0, True, [1.0]), "ck.pt")
+    with pytest.raises(HoiError, match=r"^ck\.pt: field 'model_config': base_sigma is nan, not a finite number"):
+        hstnet_config(_switches_config(True, float("nan"), False, []), "ck.pt")
+
+
+@pytest.mark.parametrize("residual, base_sigma, base_mix, new", [
+    (True, 3.0, False, {"base": "lowpass", "base_sigma": 3.0}),
+    (False, 4.0, False, {"base": "none"}),
+    (True, 4.0, True, {}),
+])
+def test_checkpoint_with_switches_gives_the_outputs_it_was_written_with(template, residual, base_sigma, base_mix, new):
+    """A checkpoint whose model_config has the switches rebuilds a network with the same
+    tensors and bit-identical outputs (eval and, with the same seed, dropout) as the network
+    of the base they describe; the model_config of new checkpoints has ``base`` instead."""
+    from hstnet.checkpoint import model_from_checkpoint
+    from hstnet.registry import build_model
+
+    torch.manual_seed(0)
+    ref, written = build_model("hstnet", {"preset": "tiny", "dropout": 0.1, **new}, template)
+    assert written["base"] == new.get("base", "mix") and not {"residual", "base_mix"} & set(written)
+    with torch.no_grad():  # off the zero-initialised head, so the base and the correction both show
+        for p in ref.parameters():
+            p.add_(0.01 * torch.randn_like(p))
+    old = {**_switches_config(residual, base_sigma, base_mix, ref.cfg.decoder_lowpass), "dropout": 0.1}
+    ckpt = {"model_name": "hstnet", "model_config": old, "model": ref.state_dict(), "template": template}
+    net = model_from_checkpoint(ckpt)
+    assert [(k, v.shape) for k, v in net.state_dict().items()] == [(k, v.shape) for k, v in ref.state_dict().items()]
+    x = template[None, None] + 0.01 * torch.randn(2, 30, 778, 3)
+    args = (x, 0.02 * torch.randn_like(x), torch.zeros(2, 3), *_pose(2, 30, random=True))
+    for mode in ("eval", "train"):
+        outs = []
+        for m in (ref, net):
+            getattr(m, mode)()
+            torch.manual_seed(1)
+            with torch.no_grad():
+                outs.append(m(*args))
+        assert torch.equal(outs[0], outs[1]), mode
 
 
 # --------------------------------------------------------------------------- python -m hstnet.train
