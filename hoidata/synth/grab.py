@@ -57,6 +57,7 @@ from .grab_motion import (Hand, Scene, Spec, Track, active_hand, holding_hand, m
 from .grasp import CONTACT_RADIUS, N_COMPS, HandKit
 from .hand_model import build_hand_arrays
 from .mano_file import write_mano_pkl
+from .primitives import revolve_exact
 from .motion import rz
 
 __all__ = ["write_grab_root", "write_ply", "write_npz", "INTENTS", "RIGHT_LABELS", "LEFT_LABELS",
@@ -102,7 +103,7 @@ def body_mesh() -> tuple[np.ndarray, np.ndarray]:
     n = N_BODY_VERTS - 2
     counts = np.full(k, n // k)
     counts[: n - counts.sum()] += 1
-    v, f = O.revolve_exact(prof, counts)
+    v, f = revolve_exact(prof, counts)
     v = np.stack([v[:, 0], v[:, 2] - 0.92, -v[:, 1]], axis=1)  # z-up -> y-up
     return v, f
 

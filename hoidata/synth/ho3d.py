@@ -51,6 +51,7 @@ from scipy.spatial.transform import Rotation
 from . import objects as O
 from .files import write_obj
 from .motion import minjerk, slerp, smooth_noise, unit
+from .primitives import box, cylinder
 
 __all__ = ["write_ho3d_root", "YCB_LABELS", "TRAIN_SEQUENCES", "EVAL_SEQUENCES", "ycb_mesh", "write_obj"]
 
@@ -89,21 +90,21 @@ def _ycb_parts(name: str, h: float) -> list:
         return np.asarray(v, float) + np.asarray(t, float), np.asarray(f, np.int64)
 
     if name == "003_cracker_box":
-        return [O.box((0.06, 0.158, 0.21), h, round_radius=0.003)]
+        return [box((0.06, 0.158, 0.21), h, round_radius=0.003)]
     if name == "004_sugar_box":
-        return [O.box((0.038, 0.089, 0.175), h, round_radius=0.003)]
+        return [box((0.038, 0.089, 0.175), h, round_radius=0.003)]
     if name == "006_mustard_bottle":
-        return [O.box((0.058, 0.095, 0.16), h, round_radius=0.02),
-                up(O.cylinder(0.014, 0.035, h), (0, 0, 0.075))]
+        return [box((0.058, 0.095, 0.16), h, round_radius=0.02),
+                up(cylinder(0.014, 0.035, h), (0, 0, 0.075))]
     if name == "010_potted_meat_can":
-        return [O.cylinder(0.04, 0.083, h)]
+        return [cylinder(0.04, 0.083, h)]
     if name == "019_pitcher_base":
-        return [O.cylinder(0.07, 0.24, h), up(O.box((0.03, 0.02, 0.14), h, round_radius=0.008), (0.08, 0, 0.13))]
+        return [cylinder(0.07, 0.24, h), up(box((0.03, 0.02, 0.14), h, round_radius=0.008), (0.08, 0, 0.13))]
     if name == "021_bleach_cleanser":
-        return [O.box((0.065, 0.1, 0.21), h, round_radius=0.02), up(O.cylinder(0.016, 0.04, h), (0, 0, 0.1))]
+        return [box((0.065, 0.1, 0.21), h, round_radius=0.02), up(cylinder(0.016, 0.04, h), (0, 0, 0.1))]
     if name == "035_power_drill":
-        return [O.box((0.05, 0.06, 0.18), h, round_radius=0.01, centre=(0, 0, 0.04)),
-                O.box((0.04, 0.05, 0.13), h, round_radius=0.01, centre=(0, 0.05, -0.02))]
+        return [box((0.05, 0.06, 0.18), h, round_radius=0.01, centre=(0, 0, 0.04)),
+                box((0.04, 0.05, 0.13), h, round_radius=0.01, centre=(0, 0.05, -0.02))]
     grab = {"011_banana": "banana", "025_mug": "mug", "037_scissors": "scissors"}[name]
     m = O.object_mesh(grab)
     return [(np.asarray(m.vertices, float), np.asarray(m.faces, np.int64))]
