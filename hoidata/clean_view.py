@@ -22,7 +22,7 @@ import numpy as np
 
 from .features import closest_point_features, nearest_point_distance
 from .clips import clip_runs
-from .geometry import MIRROR, mirror_points, mirror_rotation, rodrigues
+from .geometry import MIRROR, mirror_points, mirror_rotation
 from .mano import ManoLayer, wrist_centre
 
 
@@ -56,10 +56,13 @@ class HandFrames:
         return int(self.arrays["frame/source_frame"].shape[0]) if self.arrays else 0
 
 
-def pose_object_frames(rotvec: np.ndarray, transl: np.ndarray, is_left: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Object pose per frame in the store convention: ``(N,3,3)``, ``(N,3)`` float64 (mirrored for left)."""
-    R = rodrigues(rotvec)
-    t = np.asarray(transl, dtype=np.float64)
+def pose_object_frames(rotation: np.ndarray, translation: np.ndarray,
+                       is_left: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Object pose per frame in the store convention (row vectors, ``world = local @ R + t``):
+    ``rotation (N,3,3)``, ``translation (N,3)`` -> the same as float64, mirrored (``M R M``,
+    ``t M``) for a left hand."""
+    R = np.asarray(rotation, dtype=np.float64)
+    t = np.asarray(translation, dtype=np.float64)
     if is_left:
         return mirror_rotation(R), t @ MIRROR
     return R, t
@@ -81,21 +84,23 @@ def _keep_in_clips(source_frames: np.ndarray, near: np.ndarray, params: Protocol
 
 
 def hand_frames(*, hand: str, source_frames: np.ndarray, global_orient: np.ndarray, hand_pose: np.ndarray,
-                transl: np.ndarray, object_rotvec: np.ndarray, object_transl: np.ndarray,
+                transl: np.ndarray, object_rotation: np.ndarray, object_translation: np.ndarray,
                 layer: ManoLayer, v_template: np.ndarray | None, betas: np.ndarray | None,
                 object_entry: int, tree, params: ProtocolParams, meta: dict) -> HandFrames:
     """Steps 3-7 for frames that passed downsampling and the contact filter.
 
     Parameters are indexed by the candidate frames already (``(N, ...)``);
-    ``source_frames (N,)`` gives their source frame numbers; ``tree`` is the KD-tree of
-    the object entry's local points (the mirrored entry for a left hand).
+    ``source_frames (N,)`` gives their source frame numbers; ``object_rotation (N,3,3)`` and
+    ``object_translation (N,3)`` (metres) pose the object in the store's row convention
+    (``world = local @ R + t``), not mirrored; ``tree`` is the KD-tree of the object entry's
+    local points (the mirrored entry for a left hand).
     """
     is_left = hand == "left"
     counts = {"candidates": int(len(source_frames))}
     n = len(source_frames)
     if n:
         verts, joints = layer(global_orient, hand_pose, transl, betas=betas, v_template=v_template)
-        R, t = pose_object_frames(object_rotvec, object_transl, is_left)
+        R, t = pose_object_frames(object_rotation, object_translation, is_left)
         if is_left:
             verts, joints = mirror_points(verts), mirror_points(joints)
         near = nearest_point_distance(wrist_centre(verts)[:, None, :], R, t, tree)[:, 0] <= params.max_distance

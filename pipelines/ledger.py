@@ -1,22 +1,28 @@
-"""A small JSON ledger beside a store that a resumed run trusts.
+"""The resume ledger of a command writing into a store: a small JSON file beside it that a
+resumed run trusts (:class:`Ledger`; ``hoi prepare``, ``perturb`` and ``refine`` use it).
 
 ``STORE.zarr`` has its ledgers at ``STORE.zarr.hoi-ledger*.json`` (beside it, not in
 it, so Zarr never meets an unknown file). Written atomically (temp file ``LEDGER.tmp-<pid>`` + rename) after each step, so a kill
 at any moment leaves either the old or the new ledger, and at worst a temp file of a
 write that never happened. The next writer of the ledger (the only writer of its store)
 removes such temp files, and so does removing the ledger when the command completes: a
-resumed or overwritten run leaves nothing of a killed one behind.
+resumed or overwritten run leaves nothing of a killed one behind (and
+:func:`remove_partial_writes` removes the temp files of zarr's killed writes in the store).
+Tests make a run crash between two steps with :func:`inject_failure`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import json
 import os
 import re
-from typing import Any
+from typing import Any, Iterable, Iterator
 
 import fsspec
+
+from hoidata.errors import StoreError
 
 LEDGER_NAME = "hoi-ledger.json"
 
@@ -88,6 +94,110 @@ def remove_all_ledgers(store: str | os.PathLike) -> None:
     fs, _, paths = fsspec.get_fs_token_paths(s)
     for p in fs.glob(paths[0] + ".hoi-ledger*.json") + fs.glob(paths[0] + ".hoi-ledger*.json.tmp-*"):
         fs.rm(p)
+
+
+#: Tests: a run raises ``RuntimeError("injected failure (test)")`` right after committing
+#: this many steps (a crash between two writes); None otherwise. Set with :func:`inject_failure`.
+_fail_after: int | None = None
+
+
+@contextlib.contextmanager
+def inject_failure(after: int) -> Iterator[None]:
+    """Within the block, every :class:`Ledger` raises after ``after`` commits of its run (tests)."""
+    global _fail_after
+    old, _fail_after = _fail_after, int(after)
+    try:
+        yield
+    finally:
+        _fail_after = old
+
+
+_STATE_KEYS = {"params", "done", "needs", "flushed", "records"}
+
+
+class Ledger:
+    """The resume state of one command writing into one store, in ``STORE.<name>`` beside it.
+
+    The command's work is a sequence of steps (a source file, a block of frames, a clip)
+    committed in order. The state (JSON)::
+
+        params   what a resumed run must have been started with (the command's options)
+        done     steps committed
+        needs    per committed step, {writer: frames} that writer must have on disk for the
+                 step's output to be there (empty: written whole by the step itself)
+        flushed  {writer: frames on disk} at the last commit
+        records  [{"step": i, ...}]: what each step produced, for the command to finish with
+
+    Each :meth:`commit` replaces the file atomically (:func:`write_ledger`), so a kill
+    at any moment leaves the state of the last commit; :meth:`trusted` then keeps the
+    steps whose output is wholly on disk.
+    """
+
+    def __init__(self, store: str | os.PathLike, name: str = LEDGER_NAME):
+        self.store = os.fspath(store)
+        self.name = name
+        self.state: dict[str, Any] | None = None
+        self._commits = 0  # of this run (the fault injection counts them)
+
+    def load(self) -> bool:
+        """Read the file; False when there is none, or it is unreadable or holds no state of this form."""
+        state = read_ledger(self.store, self.name)
+        self.state = state if isinstance(state, dict) and _STATE_KEYS <= state.keys() else None
+        return self.state is not None
+
+    def check_params(self, params: Any, what: str) -> None:
+        """A one-line :class:`StoreError` when the loaded run was started with other ``params``
+        (``what``: e.g. ``"view 'perturbed/x' was"``)."""
+        if self.state is not None and self.state.get("params") != params:
+            raise StoreError(f"{self.store}: {what} started with other options ({self.state.get('params')}); "
+                             "use the same options or --overwrite")
+
+    def begin(self, params: Any, writers: Iterable[str] = ()) -> None:
+        """A new run with nothing done (``writers``: the names whose flushed frames are tracked); written."""
+        self.state = {"params": params, "done": 0, "needs": [], "flushed": {w: 0 for w in writers}, "records": []}
+        write_ledger(self.store, self.state, self.name)
+
+    @property
+    def done(self) -> int:
+        return self.state["done"]
+
+    @property
+    def flushed(self) -> dict[str, int]:
+        return self.state["flushed"]
+
+    @property
+    def records(self) -> list[dict]:
+        return self.state["records"]
+
+    def trusted(self) -> int:
+        """Forget the first step whose output is not wholly flushed and every later one (in
+        memory); returns the step to continue from."""
+        s = self.state
+        first = next((i for i, need in enumerate(s["needs"])
+                      if any(n > s["flushed"].get(w, 0) for w, n in need.items())), s["done"])
+        s["needs"] = s["needs"][:first]
+        s["records"] = [r for r in s["records"] if r["step"] < first]
+        s["done"] = first
+        return first
+
+    def commit(self, records: Iterable[dict] = (), needs: dict[str, int] | None = None,
+               flushed: dict[str, int] | None = None) -> None:
+        """Step ``done`` is finished: its ``records``, the frames each writer must have on disk
+        for it (``needs``) and the writers' frames on disk now (``flushed``); written atomically."""
+        s = self.state
+        step = s["done"]
+        s["records"].extend({**r, "step": step} for r in records)
+        s["needs"].append({w: int(n) for w, n in (needs or {}).items()})
+        s["flushed"].update({w: int(n) for w, n in (flushed or {}).items()})
+        s["done"] = step + 1
+        write_ledger(self.store, s, self.name)
+        self._commits += 1
+        if _fail_after is not None and self._commits >= _fail_after:
+            raise RuntimeError("injected failure (test)")
+
+    def remove(self) -> None:
+        """Remove the file and the temp files of its killed writes (:func:`remove_ledger`)."""
+        remove_ledger(self.store, self.name)
 
 
 #: zarr's LocalStore writes every file as ``NAME.<32 hex>.partial`` and renames it into place;

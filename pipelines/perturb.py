@@ -20,11 +20,12 @@ import numpy as np
 
 from hoidata import __version__, open_store
 from hoidata import store as st
+from hoidata.checked import checked
 from hoidata.errors import InputError, StoreError
 from hoidata.perturb import Sigmas, perturb_params
 from hoidata.views import features_for_frames, hands_from_params
 
-from .ledger import read_ledger, remove_ledger, remove_partial_writes, write_ledger
+from .ledger import Ledger, remove_partial_writes
 from hoidata.progress import progress_bar
 from .runner import dask_client, run_in_order
 
@@ -88,11 +89,10 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
                   splits: list[str] | None = None, mano: str | os.PathLike | None = None,
                   workers: int | None = None, scheduler: str | None = None, resume: bool = False,
                   overwrite: bool = False, block_chunks: int = 4, show_progress: bool | None = None,
-                  log=print, _fail_after: int | None = None) -> dict:
+                  log=print) -> dict:
     """Write ``<split>/perturbed/<name>`` for each split; returns a summary.
 
-    ``block_chunks`` chunks of frames per task. ``_fail_after`` (tests) raises after that
-    many blocks to simulate a crash.
+    ``block_chunks`` chunks of frames per task.
     """
     p = os.fspath(path)
     name = mode if name is None else name  # an empty --name is refused, not the default
@@ -103,30 +103,29 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
     mano = None if mano is None else os.fspath(mano)
     splits = splits or st.ground_truth_splits(group)  # a split without ground truth has nothing to perturb
     for s in splits:
-        sg = st.checked(st.split_group(group, s, p, "hoi perturb adds noise to the clean hand's MANO parameters"), p)
+        sg = checked(st.split_group(group, s, p, "hoi perturb adds noise to the clean hand's MANO parameters"), p)
         for arr in _INPUTS:  # every chunk present (one listing per array), before a view is begun or replaced
             sg[arr].verify()
     params = {"mode": mode, "sigmas": asdict(sigmas), "seed": int(seed), "splits": list(splits),
               "mano": st.hoi_attrs(group).get("mano")}
-    ledger_name = f"hoi-ledger-{view.replace('/', '-')}.json"
+    ledger = Ledger(p, f"hoi-ledger-{view.replace('/', '-')}.json")
     existing = [s for s in splits if view in group[s]]
-    ledger = read_ledger(p, ledger_name) if existing else None  # a ledger without its view is stale
+    found = ledger.load() if existing else False  # a ledger without its view is stale
     if existing and not resume:
         if not overwrite:
             state = "complete" if all(group[s][view].attrs.get("complete") for s in existing) else "incomplete"
             hint = "--overwrite to replace it" + (" or --resume to finish it" if state == "incomplete" else "")
             raise StoreError(f"{p}: view {view!r} already exists ({state}) in {', '.join(existing)}; use {hint}")
-        ledger = None
-    if resume and ledger is not None and ledger.get("params") != params:
-        raise StoreError(f"{p}: view {view!r} was started with other options ({ledger.get('params')}); "
-                         "use the same options or --overwrite")
-    if resume and ledger is None and len(existing) == len(splits) and all(group[s][view].attrs.get("complete")
+        found = False
+    if resume and found:
+        ledger.check_params(params, f"view {view!r} was")
+    if resume and not found and len(existing) == len(splits) and all(group[s][view].attrs.get("complete")
                                                                           for s in existing):
         made = {k: group[existing[0]][view].attrs.get(k) for k in ("mode", "sigmas", "seed")}
         if made != st.json_safe({"mode": mode, "sigmas": asdict(sigmas), "seed": int(seed)}):
             raise StoreError(f"{p}: view {view!r} is complete but was made with other options ({made}); "
                              "use the same options or --overwrite")
-        remove_ledger(p, ledger_name)  # temp files of a killed ledger write, if any
+        ledger.remove()  # temp files of a killed ledger write, if any
         remove_partial_writes(p)
         log(f"{p}: view {view!r} already complete; nothing to do")
         return {"store": p, "view": view, "splits": {s: int(group[s]["hand/verts"].shape[0]) for s in splits},
@@ -134,8 +133,7 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
     # temp files of writes a killed run did not finish (its views' chunks, or the groups'
     # metadata while it created or consolidated them), whichever path this run takes
     remove_partial_writes(p)
-    if ledger is None or not resume:
-        ledger = {"params": params, "done": {s: [] for s in splits}}
+    if not found:
         for s in splits:
             sg = group[s]
             F = sg["hand/verts"].shape[0]
@@ -153,17 +151,17 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
                 desc = spec.description.replace("source MANO", "noisy MANO") if arr.startswith("hand/params") else spec.description
                 st.create_frame_array(vg, arr, st.ArraySpec(spec.tail, spec.dtype, spec.dims, desc, spec.units), F, chunk)
             vg["hand/params"].attrs.update(dict(sg["hand/params"].attrs))
-        write_ledger(p, ledger, ledger_name)
+        ledger.begin(params)
         st.consolidate(p)
 
+    done = {(r["split"], r["start"]) for r in ledger.records}  # one record per finished block
     tasks = []
     for s in splits:
         sg = group[s]
         F = sg["hand/verts"].shape[0]
         step = sg["hand/verts"].chunks[0] * max(1, block_chunks)
-        done = set(ledger["done"].get(s, []))
         for a in range(0, F, step):
-            if a not in done:
+            if (s, a) not in done:
                 tasks.append({"store": p, "split": s, "view": view, "start": a, "stop": min(F, a + step),
                               "seed": int(seed), "sigmas": asdict(sigmas), "mano": mano})
     total = sum(group[s]["hand/verts"].shape[0] for s in splits)
@@ -172,16 +170,12 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
             progress_bar(f"perturb {name}", total, unit="frames", enabled=show_progress) as advance:
         advance(total - sum(t["stop"] - t["start"] for t in tasks))
         for i, n in run_in_order(client, perturb_block, tasks, key_prefix=f"hoi-perturb-{uuid.uuid4().hex[:8]}"):
-            t = tasks[i]
-            ledger["done"].setdefault(t["split"], []).append(t["start"])
-            write_ledger(p, ledger, ledger_name)
+            ledger.commit([{"split": tasks[i]["split"], "start": tasks[i]["start"]}])
             advance(n)
             written += n
-            if _fail_after is not None and i + 1 >= _fail_after:
-                raise RuntimeError("injected failure (test)")
     for s in splits:
         group[s][view].attrs["complete"] = True
     st.consolidate(p)
-    remove_ledger(p, ledger_name)
+    ledger.remove()
     return {"store": p, "view": view, "splits": {s: int(group[s]["hand/verts"].shape[0]) for s in splits},
             "sigmas": asdict(sigmas), "seed": seed, "frames_written": written}

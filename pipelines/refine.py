@@ -32,7 +32,7 @@ from hstnet.checkpoint import load_checkpoint, model_from_checkpoint
 
 from .baseline import PREDICTION_SPECS, begin_view, end_view
 from .framewriter import SplitWriter
-from .ledger import read_ledger, remove_ledger, remove_partial_writes, write_ledger
+from .ledger import Ledger, remove_partial_writes
 
 
 def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view: str, split: str = "test",
@@ -82,22 +82,21 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
     if post_opt:
         outputs[out_name] = (specs, {**attrs, "stage": "post-optimised MANO fit", "post_opt": postopt.to_dict()})
     cs, cl = spl.clips
-    ledger_name = f"hoi-ledger-refine-{split}-{name.replace('/', '-')}.json"
+    ledger = Ledger(p, f"hoi-ledger-refine-{split}-{name.replace('/', '-')}.json")
     run_params = st.json_safe({"checkpoint_sha256": ck_hash, "view": view, "split": split, "name": name,
                                "post_opt": postopt.to_dict() if post_opt else None, "stride": stride,
                                "batch_size": batch_size, "device": device})
-    ledger = read_ledger(p, ledger_name) if resume else None
-    if ledger is not None and ledger.get("params") != run_params:
-        raise StoreError(f"{p}: predictions of {name!r} were started with other options ({ledger.get('params')}); "
-                         "use the same options or --overwrite")
-    if ledger is not None and not all(v in sg for v in outputs):
-        ledger = None  # killed before its views existed: start again
-    if resume and ledger is None and all(v in sg and sg[v].attrs.get("complete") for v in outputs):
+    found = ledger.load() if resume else False
+    if found:
+        ledger.check_params(run_params, f"predictions of {name!r} were")
+    if found and not all(v in sg for v in outputs):
+        found = False  # killed before its views existed: start again
+    if resume and not found and all(v in sg and sg[v].attrs.get("complete") for v in outputs):
         made = sg[out_name].attrs
         if made.get("checkpoint_sha256") != ck_hash or made.get("input_view") != view:
             raise StoreError(f"{p}: view {out_name!r} is complete but was made from another checkpoint or view; "
                              "use --overwrite to replace it")
-        remove_ledger(p, ledger_name)  # temp files of a killed ledger write, if any
+        ledger.remove()  # temp files of a killed ledger write, if any
         remove_partial_writes(p)  # and of zarr writes (e.g. killed while consolidating)
         return {"store": p, "view": out_name, "coarse_view": coarse_name, "frames": int(cl.sum()),
                 "already_complete": True, **{k: made.get(k, 0.0) for k in (
@@ -116,23 +115,20 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
     # temp files of writes a killed run did not finish (chunks, or the groups' metadata while
     # it created its views or consolidated), whichever path this run takes
     remove_partial_writes(p)
-    if ledger is None:
+    if not found:
         # views a killed run left without a ledger are debris: --resume replaces them
         debris = resume and all(not sg[v].attrs.get("complete") for v in outputs if v in sg)
         writers = {v: begin_view(sg, v, a, overwrite or debris, p, specs=sp) for v, (sp, a) in outputs.items()}
-        ledger = {"params": run_params, "clips_done": 0, "flushed": {v: 0 for v in outputs}, "clips": []}
-        write_ledger(p, ledger, ledger_name)
+        ledger.begin(run_params, outputs)
         first = 0
     else:
-        # trust only whole chunks on disk: redo from the first clip not wholly below every view's flushed
-        safe = min(ledger["flushed"].values())
-        first = next((j for j in range(ledger["clips_done"]) if cs[j] + cl[j] > safe), ledger["clips_done"])
-        ledger["clips"] = ledger["clips"][:first]
+        # trust only whole chunks on disk: redo from the first clip not wholly flushed in every view
+        first = ledger.trusted()
         writers = {}
         for v, (sp, _) in outputs.items():
             sg[v].attrs["complete"] = False  # its tail is rewritten (a finished view keeps its bytes)
             start = int(cs[first]) if first < len(cs) else int(cl.sum())
-            writers[v] = SplitWriter(sg[v], sp, chunk, flushed=ledger["flushed"][v], start=start, create=False)
+            writers[v] = SplitWriter(sg[v], sp, chunk, flushed=ledger.flushed[v], start=start, create=False)
     coarse_w = writers[coarse_name]
     fine_w = writers.get(out_name) if post_opt else None
     has_params = "hand/params/hand_pose" in src
@@ -171,17 +167,15 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
                                **{f"hand/params/{k}": fit["params"][k] for k in ("global_orient", "hand_pose",
                                                                                   "transl")}})
                 fine_w.flush()
-            ledger["clips"].append({"t_net": t_net, "t_fit": t_fit, "iterations": it})
-            ledger["clips_done"] = j + 1
-            ledger["flushed"] = {v: w.flushed for v, w in writers.items()}
-            write_ledger(p, ledger, ledger_name)
+            ledger.commit([{"t_net": t_net, "t_fit": t_fit, "iterations": it}], {v: a + n for v in writers},
+                          {v: w.flushed for v, w in writers.items()})
             advance(int(n))
     end_view(sg, coarse_name, coarse_w)
     frames = int(cl.sum())
     per_window = 30.0 / max(frames, 1)
-    t_net = sum(c["t_net"] for c in ledger["clips"])
-    t_fit = sum(c["t_fit"] for c in ledger["clips"])
-    iters = [c["iterations"] for c in ledger["clips"]] if post_opt else []
+    t_net = sum(c["t_net"] for c in ledger.records)
+    t_fit = sum(c["t_fit"] for c in ledger.records)
+    iters = [c["iterations"] for c in ledger.records] if post_opt else []
     timing = {"network_s_per_30_frames": t_net * per_window, "post_opt_s_per_30_frames": t_fit * per_window,
               "post_opt_iterations_mean": float(np.mean(iters)) if iters else 0.0}
     if post_opt:
@@ -189,7 +183,7 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
         end_view(sg, out_name, fine_w)
     sg[coarse_name].attrs.update(st.json_safe({"network_s_per_30_frames": timing["network_s_per_30_frames"]}))
     st.consolidate(p)
-    remove_ledger(p, ledger_name)
+    ledger.remove()
     return {"store": p, "view": out_name, "coarse_view": coarse_name, "frames": frames, **timing}
 
 

@@ -13,6 +13,7 @@ from cli import cli
 from hoidata.errors import StoreError
 from hoidata.perturb import Sigmas, frame_normals, mode_sigmas
 from hoidata.validate import validate_store
+from pipelines.ledger import inject_failure
 from pipelines.perturb import perturb_store
 
 from helpers import raw_sequence, smplx_forward, tree_digest
@@ -103,9 +104,9 @@ def test_mano_override_reaches_the_workers(pstore, mano_dir, tmp_path):
 def test_resume_after_a_crash(pstore, store, tmp_path):
     other = tmp_path / "r.zarr"
     shutil.copytree(store, other)
-    with pytest.raises(RuntimeError, match="injected"):
+    with inject_failure(after=1), pytest.raises(RuntimeError, match="injected"):
         perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0, block_chunks=1,
-                      show_progress=False, _fail_after=1)
+                      show_progress=False)
     with pytest.raises(StoreError, match="incomplete"):
         perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0,
                       show_progress=False)

@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 from cli import cli
 from hoidata.errors import StoreError
 from hoidata.validate import validate_store
+from pipelines.ledger import inject_failure
 from pipelines.prepare import prepare_grab
 
 from helpers import LEFT_LABELS, RIGHT_LABELS, WRIST, quiet, raw_sequence, smplx_forward, tree_digest
@@ -183,8 +184,8 @@ def test_windows_inside_clips_and_clips_in_sequences(store):
 
 def test_resume_after_a_crash_gives_the_same_bytes(store, grab_root, mano_dir, tmp_path):
     out = tmp_path / "crashed.zarr"
-    with pytest.raises(RuntimeError, match="injected"):
-        prepare_grab(grab_root, mano_dir, out, workers=0, show_progress=False, log=quiet, _fail_after=5)
+    with inject_failure(after=5), pytest.raises(RuntimeError, match="injected"):
+        prepare_grab(grab_root, mano_dir, out, workers=0, show_progress=False, log=quiet)
     with pytest.raises(StoreError, match="hoi.complete|incomplete"):
         from hoidata.store import open_group
 

@@ -293,13 +293,14 @@ def test_bad_evaluation_meta_names_file_and_field(ho3d_root, tmp_path):
 
 
 def test_evaluation_resumes_on_two_workers_to_the_same_bytes(ho3d_root, ho3d_eval_store, tmp_path):
+    from pipelines.ledger import inject_failure
     from pipelines.prepare import PrepareParams, prepare_ho3d
 
     out = tmp_path / "crashed.zarr"
     params = PrepareParams(step=1, hands="right", include_evaluation=True)
     args = (ho3d_root, ho3d_root / "mano", ho3d_root / "models", out)
-    with pytest.raises(RuntimeError, match="injected"):  # the 3 train sequences done, not the evaluation one
-        prepare_ho3d(*args, params=params, workers=0, show_progress=False, log=quiet, _fail_after=3)
+    with inject_failure(after=3), pytest.raises(RuntimeError, match="injected"):  # the 3 train sequences done
+        prepare_ho3d(*args, params=params, workers=0, show_progress=False, log=quiet)
     with pytest.raises(StoreError, match="started with other parameters"):
         prepare_ho3d(*args, params=PrepareParams(step=1, hands="right"), workers=0, resume=True,
                      show_progress=False, log=quiet)

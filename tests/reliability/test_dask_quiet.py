@@ -157,7 +157,7 @@ def test_scheduler_bad_input_one_line_and_debug_traceback(fork, nan_case, tmp_pa
 
 def _files_done(out: Path) -> int:
     try:
-        return json.loads(Path(str(out) + ".hoi-ledger.json").read_text())["files_done"]
+        return json.loads(Path(str(out) + ".hoi-ledger.json").read_text())["done"]
     except (OSError, ValueError, KeyError):
         return 0
 
