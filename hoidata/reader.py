@@ -15,7 +15,7 @@ its splits. A :class:`Split` lists its sequences and views, returns one sequence
 an ``xarray.Dataset`` (``world=True`` un-mirrors left hands back to the source's frame),
 the whole split as one lazy Dataset, and the training windows as a
 ``torch.utils.data.Dataset``. A :class:`View` is one view's arrays, read through
-:class:`hoidata.store.CheckedArray` (a missing or damaged chunk is a one-line error, never
+:class:`hoidata.checked.CheckedArray` (a missing or damaged chunk is a one-line error, never
 fill values). Nothing here writes; the writers open the group with
 :func:`hoidata.store.open_group`. The layout itself is in docs/store.md.
 """
@@ -29,6 +29,7 @@ from typing import Iterator
 import numpy as np
 
 from . import store as st
+from .checked import checked
 from .errors import StoreError
 from .geometry import MIRROR
 
@@ -131,7 +132,7 @@ class Store:
         of the ragged ``objects/mesh_*`` arrays. Cached per entry; do not modify."""
         o = self._entry(obj, mirrored)
         if o not in self._meshes:
-            g = st.checked(self.group["objects"], self.path)
+            g = checked(self.group["objects"], self.path)
             vo, fo = g["mesh_vertex_offsets"][o:o + 2], g["mesh_face_offsets"][o:o + 2]
             v = np.asarray(g["mesh_vertices"][int(vo[0]):int(vo[1])], np.float64)
             f = np.asarray(g["mesh_faces"][int(fo[0]):int(fo[1])], np.int64)
@@ -152,7 +153,7 @@ class Store:
     @cached_property
     def object_points(self) -> np.ndarray:
         """``(O, P, 3) float32`` surface samples of every entry, local frame, metres."""
-        return np.asarray(st.checked(self.group["objects/points"], self.path)[...])
+        return np.asarray(checked(self.group["objects/points"], self.path)[...])
 
     @cached_property
     def object_centroids(self) -> np.ndarray:
@@ -217,14 +218,14 @@ class Store:
 
 class View:
     """One view of a split (``clean``, ``perturbed/<name>``, ``predictions/<name>``): its arrays
-    read through :class:`hoidata.store.CheckedArray`. ``view["hand/verts"]`` is ``(F, 778, 3)
+    read through :class:`hoidata.checked.CheckedArray`. ``view["hand/verts"]`` is ``(F, 778, 3)
     float32``, metres, one row per frame of the split; ``view.attrs`` say what made it."""
 
     def __init__(self, split: "Split", name: str, group):
         self.split = split
         self.name = name
         self.zarr_group = group
-        self._checked = st.checked(group, split.store.path)
+        self._checked = checked(group, split.store.path)
 
     def __repr__(self) -> str:
         return f"<hoi View {self.split.name}/{self.name}>"

@@ -21,6 +21,7 @@ import numpy as np
 import torch.utils.data
 
 from . import store as st
+from .checked import CheckedArray
 from .errors import StoreError
 from .features import ANCHORS
 
@@ -50,8 +51,8 @@ class _ChunkCache:
             return hit
         try:
             # size checked against its blosc header first: blosc may decode a chunk cut short into
-            # garbage (or crash) instead of raising (store.CheckedArray)
-            block = st.CheckedArray(arr, missing=False, headers=True)[c * chunk:(c + 1) * chunk]
+            # garbage (or crash) instead of raising (hoidata.checked)
+            block = CheckedArray(arr, missing=False, headers=True)[c * chunk:(c + 1) * chunk]
         except Exception as err:  # a damaged chunk (cut short, corrupt)
             if self.check is not None:
                 self.check(key, c, None, err)

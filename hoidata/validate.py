@@ -18,6 +18,7 @@ import os
 import numpy as np
 
 from . import store as st
+from .checked import CheckedArray
 from .errors import StoreError
 from .geometry import pose_points
 
@@ -25,8 +26,8 @@ from .geometry import pose_points
 def _read_blocks(arr, chunk: int):
     """Yield (start, block) over the frame axis, chunk by chunk; a chunk whose size does not match
     its blosc header is refused before it is decoded (blosc may read past a short chunk's end and
-    return garbage or crash, see :class:`hoidata.store.CheckedArray`)."""
-    arr = st.CheckedArray(arr, missing=False, headers=True)
+    return garbage or crash, see :class:`hoidata.checked.CheckedArray`)."""
+    arr = CheckedArray(arr, missing=False, headers=True)
     n = arr.shape[0]
     for s in range(0, n, chunk):
         yield s, arr[s:min(n, s + chunk)]

@@ -18,6 +18,7 @@ import numpy as np
 from hoidata import metrics as M
 from hoidata import open_store
 from hoidata import store as st
+from hoidata.checked import checked
 from hoidata.errors import StoreError
 from hoidata.meshgeom.topology import seal_wrist
 from hoidata.meshgeom.voxels import object_voxel_centres
@@ -33,7 +34,7 @@ def geometric_block(task: dict) -> dict:
     store = open_store(task["store"])
     sp = store[task["split"]]
     # the client verified that every chunk exists; a chunk that does not decode is named here
-    sg = st.checked(sp.group, store.path, missing=False)
+    sg = checked(sp.group, store.path, missing=False)
     frames = np.asarray(task["frames"])
     objs = sg["frame/object"].get_orthogonal_selection((frames,))
     R = sg["object/rotation"].get_orthogonal_selection((frames,)).astype(np.float64)
@@ -47,7 +48,7 @@ def geometric_block(task: dict) -> dict:
         sel = objs == o
         gt_contact[sel] = M.contact_masks(gt[sel], ov, of, task["threshold"], R[sel], t[sel])
     for view in task["views"]:
-        vg = sg if view == "clean" else st.checked(sp.view(view).zarr_group, store.path, missing=False)
+        vg = sg if view == "clean" else checked(sp.view(view).zarr_group, store.path, missing=False)
         v = vg["hand/verts"].get_orthogonal_selection((frames,)).astype(np.float64)
         iv = np.zeros(len(frames))
         pd = np.zeros(len(frames))
