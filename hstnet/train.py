@@ -20,6 +20,7 @@ network's normalised units (see :class:`hstnet.model.HSTNet`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -27,6 +28,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import torch
@@ -176,14 +178,29 @@ def validate(model, loader, regressor, device, amp: bool) -> dict:
     return {"val_mpjpe_mm": 1000 * sj / max(n, 1), "val_mpvpe_mm": 1000 * sv / max(n, 1), "val_frames": n}
 
 
+_STOP_AFTER: int | None = None
+
+
+@contextlib.contextmanager
+def stop_after(steps: int) -> Iterator[None]:
+    """Within the block, :func:`train` stops after ``steps`` optimiser steps of a call, writing
+    ``last.pt`` as at a checkpoint (the kill a resume starts from, for tests)."""
+    global _STOP_AFTER
+    old, _STOP_AFTER = _STOP_AFTER, int(steps)
+    try:
+        yield
+    finally:
+        _STOP_AFTER = old
+
+
 def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, show_progress: bool | None = None,
-          log=print, _stop_after: int | None = None) -> dict:
+          log=print) -> dict:
     """Run (or resume) a training run; returns the last logged metrics.
 
     ``cfg.out`` must be new, empty or a previous hoi run (:func:`pipelines.outputs.check_run_out`);
     a previous run is continued with ``resume`` or, with ``overwrite``, its files are replaced
     once the store and the model have been checked (a refused run leaves the old one whole).
-    ``_stop_after`` (tests) stops after that many optimiser steps in this call, as a kill would.
+    Within :func:`stop_after` (tests), the run stops after that many optimiser steps, as a kill would.
     """
     rank, world, local_rank = _dist()
     device = _device(cfg.device)
@@ -346,7 +363,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, sh
                     if v["val_mpjpe_mm"] < best:
                         best = v["val_mpjpe_mm"]
                         checkpoint(out / "best.pt")
-                stopped = _stop_after is not None and done_here >= _stop_after
+                stopped = _STOP_AFTER is not None and done_here >= _STOP_AFTER
                 if rank == 0 and (step % cfg.val_every == 0 or step == total_steps or stopped):
                     checkpoint(last)
                 if step >= total_steps or stopped:

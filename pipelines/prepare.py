@@ -33,7 +33,6 @@ from hoidata.ho3d_plan import ho3d_plan
 from hoidata.nearest import delaunay_graph
 from hoidata.objects import build_object_table
 from hoidata.progress import progress_bar
-from hoidata.splits import GRAB_SPLITS as DEFAULT_SPLITS  # noqa: F401 (docs/formats.md names it)
 # the --split-file checks are the command's (cli, tests) as much as the plans'
 from hoidata.source_plan import SourcePlan, check_split_coverage, check_splits, load_splits  # noqa: F401
 from hoidata import store as st

@@ -22,7 +22,7 @@ from hstnet.bases import gaussian_lowpass
 from hstnet.model import (HierarchicalTemporalEncoder, HSTNet, PointNetSpatialEncoder, ReconstructionDecoder,
                           SpatialBlock, ball_query, farthest_point_sample, preset)
 from hstnet.checkpoint import load_checkpoint
-from hstnet.train import TrainConfig, build_parser, train
+from hstnet.train import TrainConfig, build_parser, stop_after, train
 from pipelines.perturb import perturb_store
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -278,7 +278,8 @@ def test_resume_mid_run_equals_uninterrupted(tstore, tmp_path):
     base = dict(store=str(tstore), view="perturbed/balanced", preset="tiny", steps=6, batch_size=4,
                 val_every=100, log_every=1)
     train(TrainConfig(out=str(tmp_path / "a"), **base), show_progress=False, log=lambda *_: None)
-    train(TrainConfig(out=str(tmp_path / "b"), **base), show_progress=False, log=lambda *_: None, _stop_after=4)
+    with stop_after(4):
+        train(TrainConfig(out=str(tmp_path / "b"), **base), show_progress=False, log=lambda *_: None)
     assert load_checkpoint(tmp_path / "b" / "last.pt")["step"] == 4
     train(TrainConfig(out=str(tmp_path / "b"), **base), resume=True, show_progress=False, log=lambda *_: None)
     a, b = load_checkpoint(tmp_path / "a" / "last.pt"), load_checkpoint(tmp_path / "b" / "last.pt")
