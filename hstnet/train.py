@@ -197,7 +197,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, sh
           log=print) -> dict:
     """Run (or resume) a training run; returns the last logged metrics.
 
-    ``cfg.out`` must be new, empty or a previous hoi run (:func:`pipelines.outputs.check_run_out`);
+    ``cfg.out`` must be new, empty or a previous hoi run (:func:`hoidata.outputs.check_run_out`);
     a previous run is continued with ``resume`` or, with ``overwrite``, its files are replaced
     once the store and the model have been checked (a refused run leaves the old one whole).
     Within :func:`stop_after` (tests), the run stops after that many optimiser steps, as a kill would.
@@ -212,7 +212,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, sh
         if device.type == "cuda":
             device = torch.device("cuda", local_rank)
             torch.cuda.set_device(device)
-    from pipelines.outputs import check_run_out, clear_run, write_run_config
+    from hoidata.outputs import check_run_out, clear_run, write_run_config
 
     if resume and overwrite:
         raise HoiError(f"{cfg.out}: --resume and --overwrite exclude each other")

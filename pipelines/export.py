@@ -28,7 +28,7 @@ import numpy as np
 from hoidata.errors import InputError, StoreError
 from hoidata.progress import progress_bar
 
-from .outputs import _check_place, hoi_store_state, is_remote
+from hoidata.outputs import _check_place, hoi_store_state, is_remote
 
 FORMATS = ("ply", "obj")
 #: The record of an export, in DIR.

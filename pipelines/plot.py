@@ -9,7 +9,7 @@ from pathlib import Path
 
 from hoidata.errors import InputError
 
-from .outputs import check_file_out
+from hoidata.outputs import check_file_out
 
 EVAL_METRICS = [("mpjpe_mm", "MPJPE (mm)"), ("mpvpe_mm", "MPVPE (mm)"), ("iv_cm3", "IV (cm³)"),
                 ("ciou_pct", "C-IoU (%)"), ("pd_mm", "PD (mm)"), ("accel_mm", "Accel (mm)")]
@@ -64,7 +64,7 @@ def plot_run(run_dir, out, *, overwrite: bool = False) -> dict:
     """Training loss (log y) and validation MPJPE/MPVPE against step, side by side, as PNG.
 
     Returns ``{"path", "bytes", "width", "height", "train_points", "val_points"}``. An existing
-    ``out`` that is not a PNG needs ``overwrite`` (:func:`pipelines.outputs.check_file_out`).
+    ``out`` that is not a PNG needs ``overwrite`` (:func:`hoidata.outputs.check_file_out`).
     """
     check_file_out(out, overwrite=overwrite)
     train, val = read_log(run_dir)
@@ -108,7 +108,7 @@ def plot_eval(eval_json, out, *, overwrite: bool = False) -> dict:
 
     Metrics absent from every view are left out; a missing/NaN value has no bar.
     Returns ``{"path", "bytes", "width", "height", "views", "metrics"}``. An existing ``out``
-    that is not a PNG needs ``overwrite`` (:func:`pipelines.outputs.check_file_out`).
+    that is not a PNG needs ``overwrite`` (:func:`hoidata.outputs.check_file_out`).
     """
     check_file_out(out, overwrite=overwrite)
     path = Path(eval_json)

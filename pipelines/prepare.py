@@ -39,7 +39,7 @@ from hoidata import store as st
 from hoidata.store_write import write_objects, write_split_tables
 
 from .framewriter import SplitWriter
-from .outputs import SYNTHETIC_MARKER, check_store_out, remove_store_debris
+from hoidata.outputs import SYNTHETIC_MARKER, check_store_out, remove_store_debris
 from .ledger import Ledger, remove_all_ledgers, remove_partial_writes
 from .runner import dask_client, keep_large_allocations, run_in_order
 
@@ -115,8 +115,8 @@ def _fresh_store(out: str, attributes: dict):
     leaves no store, the old one or the new one with its root attrs, never a folder of
     debris that --resume would refuse as 'not a hoi store' (zarr's mode="w" deletes the old
     files one by one, then writes zarr.json). Leftovers of a killed replacement are removed
-    when they are provably hoi's (:func:`pipelines.outputs.remove_store_debris`); what is at
-    ``out`` is checked again (:func:`pipelines.outputs.check_store_out`): only an empty
+    when they are provably hoi's (:func:`hoidata.outputs.remove_store_debris`); what is at
+    ``out`` is checked again (:func:`hoidata.outputs.check_store_out`): only an empty
     folder or a hoi store is ever replaced.
     """
     import zarr

@@ -9,7 +9,7 @@ import numpy as np
 
 from hoidata.errors import StoreError
 
-from .outputs import check_file_out
+from hoidata.outputs import check_file_out
 
 HAND_RGB = {"clean": (224, 172, 140), "perturbed": (214, 160, 190), "predictions": (150, 200, 150)}
 OBJECT_RGB = (150, 170, 200)
@@ -43,7 +43,7 @@ def show_sequence(store, *, split: str, sequence: str, views: list[str], out, ha
     stored surface samples (``objects/points``) are red.
     ``camera``: ``front``/``side``/``top`` or ``(azimuth_deg, elevation_deg)``.
     ``out`` is never written through a link, over a folder or inside a store; an existing file
-    that is not an image of its format needs ``overwrite`` (:func:`pipelines.outputs.check_file_out`).
+    that is not an image of its format needs ``overwrite`` (:func:`hoidata.outputs.check_file_out`).
 
     Returns ``{"path", "bytes", "width", "height", "frames" (the sequence-local indices drawn),
     "image_frames" (1 for a PNG, the GIF's frame count), "views", "sequence", "hand", "split",

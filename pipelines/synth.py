@@ -7,7 +7,7 @@ import os
 from hoidata.progress import progress_bar
 from hoidata.synth.grab import write_grab_root
 
-from .outputs import SYNTHETIC_MARKER, check_root_out
+from hoidata.outputs import SYNTHETIC_MARKER, check_root_out
 
 
 def synth_grab(out: str | os.PathLike, *, subjects: int = 2, sequences_per_subject: int = 6,
@@ -16,7 +16,7 @@ def synth_grab(out: str | os.PathLike, *, subjects: int = 2, sequences_per_subje
     """Write a synthetic GRAB root (``grab/``, ``tools/``, ``mano/``) at ``out``.
 
     Returns the generator's summary (paths, counts, seed). ``out`` must be new, empty or a
-    synthetic root written before (:func:`pipelines.outputs.check_root_out`).
+    synthetic root written before (:func:`hoidata.outputs.check_root_out`).
     """
     check_root_out(out)
     total = subjects * sequences_per_subject
@@ -39,7 +39,7 @@ def synth_ho3d(out: str | os.PathLike, *, sequences: int = 3, frames: int = 300,
 
 
 def mark_synthetic(out: str | os.PathLike, summary: dict) -> None:
-    """Write :data:`pipelines.outputs.SYNTHETIC_MARKER` at ``out``: `hoi prepare` then records
+    """Write :data:`hoidata.outputs.SYNTHETIC_MARKER` at ``out``: `hoi prepare` then records
     dataset 'synthetic' rather than 'grab' / 'ho3d', and `hoi synth` may write there again.
     The summary's numbers and strings are kept, its paths (``root``, ``mano_dir``) left out."""
     import json

@@ -21,7 +21,7 @@ from hoidata import open_store
 from hoidata.errors import StoreError
 from hoidata.metrics import contact_masks
 
-from .outputs import check_file_out
+from hoidata.outputs import check_file_out
 
 QUANTUM = 5e-5  # metres per int16 step: +-1.6 m around the sequence's mean
 
@@ -36,7 +36,7 @@ def build_html(path: str | os.PathLike, *, split: str, sequence: str, views: lis
     ``left``; None: the sequence's only hand there, a one-line error when it has both); returns
     ``{"path", "bytes", "frames", "views", "sequence", "hand"}``. An existing ``out`` that is not
     a page of hoi show needs ``overwrite``; a link, a folder or a path in a store is refused
-    (:func:`pipelines.outputs.check_file_out`)."""
+    (:func:`hoidata.outputs.check_file_out`)."""
     check_file_out(out, overwrite=overwrite)
     p = os.fspath(path)
     store = open_store(p)

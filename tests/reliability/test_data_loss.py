@@ -181,7 +181,7 @@ def test_prepare_resume_keeps_views_of_an_unfinished_store(ref_perturb, grab_in,
 
 
 def test_store_debris_removed_only_when_ours(tmp_path):
-    from pipelines.outputs import remove_store_debris
+    from hoidata.outputs import remove_store_debris
 
     base = tmp_path / "grab.zarr"
     ours = tmp_path / "grab.zarr.hoi-tmp-0123abcd"
