@@ -3,6 +3,11 @@
 Every command wraps one importable function in ``pipelines/``. Errors in the
 input (``HoiError``) print one line on stderr naming the file and the field and
 exit non-zero; ``hoi --debug ...`` shows the traceback instead.
+
+One module for one concept, the command line, although it is long: every command's
+options are declared here, side by side, so that one option name means one thing in
+every command (``hoi --help`` lists the shared names) and the shared option types and
+blocks (``FiniteFloat``, ``CommaList``, ``renamed``, ``quiet_option``) serve them all.
 """
 
 from __future__ import annotations

@@ -17,7 +17,9 @@ the whole split as one lazy Dataset, and the training windows as a
 ``torch.utils.data.Dataset``. A :class:`View` is one view's arrays, read through
 :class:`hoidata.checked.CheckedArray` (a missing or damaged chunk is a one-line error, never
 fill values). Nothing here writes; the writers open the group with
-:func:`hoidata.store.open_group`. The layout itself is in docs/store.md.
+:func:`hoidata.store.open_group`. The layout itself is in docs/store.md. (The module is
+the whole public read API, one concept; it is over 500 lines for the docstrings its users
+read.)
 """
 
 from __future__ import annotations
