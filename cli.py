@@ -22,6 +22,7 @@ import click
 from hoidata import __version__
 from hoidata import checks as B  # the bounds of the float options
 from hoidata.errors import HoiError
+from hoidata.progress import progress_enabled
 
 
 class HoiGroup(click.Group):
@@ -284,8 +285,8 @@ def _to_stderr(message: str) -> None:
 
 def quiet_option(help: str = "No progress bar."):
     """Add ``--quiet`` to a command (put it where --quiet goes in the option list). The command
-    receives ``show_progress`` instead of ``quiet``: ``False`` with --quiet, else ``None`` (a bar
-    when stderr is a terminal); a command with a ``log`` parameter also receives ``log``: the
+    runs under :func:`hoidata.progress.progress_enabled` ``(False)`` with --quiet, else ``(None)``
+    (a bar when stderr is a terminal); a command with a ``log`` parameter receives ``log``: the
     lines on stderr, nothing with --quiet."""
     import functools
     import inspect
@@ -295,10 +296,10 @@ def quiet_option(help: str = "No progress bar."):
 
         @functools.wraps(f)
         def run(*args, quiet: bool, **kwargs):
-            kwargs["show_progress"] = False if quiet else None
             if takes_log:
                 kwargs["log"] = _silent if quiet else _to_stderr
-            return f(*args, **kwargs)
+            with progress_enabled(False if quiet else None):
+                return f(*args, **kwargs)
 
         return click.option("--quiet", is_flag=True, help=help)(run)
 
@@ -520,7 +521,7 @@ def _prepare_options(*, mano_help: str, step: int, step_max: int, step_help: str
     after_split_file=[click.option("--subjects", default=None, type=CommaList(),
                                    help="Comma-separated subjects to include, e.g. s1,s2 (default: all).")])
 def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window, stride, splits_file, subjects,
-                     seed, chunk, workers, scheduler, resume, overwrite, skip_bad, show_progress, log):
+                     seed, chunk, workers, scheduler, resume, overwrite, skip_bad, log):
     """Convert the GRAB root ROOT (holding grab/ and tools/, or ROOT/grab) into a store.
 
     \b
@@ -542,7 +543,7 @@ def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window,
                            stride=stride, splits=load_splits(splits_file), subjects=tuple(subjects or ()),
                            seed=seed, chunk=chunk, skip_bad=skip_bad)
     summary = prepare_grab(root, mano, out, params=params, workers=workers, scheduler=scheduler, resume=resume,
-                           overwrite=overwrite, show_progress=show_progress, log=log)
+                           overwrite=overwrite, log=log)
     _echo_prepared(out, summary)
 
 
@@ -566,8 +567,7 @@ def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window,
              "a tracker's output into it with `hoi refine --tracker ... --split evaluation`. The GT "
              "splits are unchanged.")])
 def prepare_ho3d_cmd(root, mano, models, out, step, fps, max_distance, points, window, stride, splits_file,
-                     include_evaluation, seed, chunk, workers, scheduler, resume, overwrite, skip_bad, show_progress,
-                     log):
+                     include_evaluation, seed, chunk, workers, scheduler, resume, overwrite, skip_bad, log):
     """Convert the HO3D root ROOT (train/, train.txt) into a store with the same contract and
     stages as GRAB: frames listed in train.txt and annotated, MANO with the full pose and
     betas, objects posed from HO3D's column convention (stored rotation = R^T), the distance
@@ -596,7 +596,7 @@ def prepare_ho3d_cmd(root, mano, models, out, step, fps, max_distance, points, w
                            stride=stride, splits=load_splits(splits_file, "sequence"), seed=seed, chunk=chunk,
                            skip_bad=skip_bad, include_evaluation=include_evaluation)
     summary = prepare_ho3d(root, mano, models, out, params=params, fps=fps, workers=workers, scheduler=scheduler,
-                           resume=resume, overwrite=overwrite, show_progress=show_progress, log=log)
+                           resume=resume, overwrite=overwrite, log=log)
     _echo_prepared(out, summary)
 
 
@@ -626,7 +626,7 @@ def prepare_ho3d_cmd(root, mano, models, out, step, fps, max_distance, points, w
 @quiet_option()
 @resume_or_overwrite
 def perturb_cmd(store, mode, sigma_trans, sigma_rot, sigma_pose, name, seed, splits, mano, workers, scheduler,
-                resume, overwrite, show_progress):
+                resume, overwrite):
     """Add a perturbed view STORE/<split>/perturbed/NAME: i.i.d. Gaussian noise per frame on the
     MANO parameters of the clean hand, then MANO forward (left hands mirrored like the clean
     view) and the closest-point features the network reads.
@@ -641,8 +641,7 @@ def perturb_cmd(store, mode, sigma_trans, sigma_rot, sigma_pose, name, seed, spl
 
     sig = mode_sigmas(mode, sigma_trans, sigma_rot, sigma_pose)
     summary = perturb_store(store, mode=mode, sigmas=sig, name=name, seed=seed, splits=splits or None, mano=mano,
-                            workers=workers, scheduler=scheduler, resume=resume, overwrite=overwrite,
-                            show_progress=show_progress)
+                            workers=workers, scheduler=scheduler, resume=resume, overwrite=overwrite)
     click.echo(f"wrote {summary['view']} (trans {sig.trans} m, rot {sig.rot} rad, pose {sig.pose}, seed {seed})")
     for split, n in summary["splits"].items():
         click.echo(f"  {split:<5} {n:>7} frames")
@@ -657,7 +656,7 @@ def perturb_cmd(store, mode, sigma_trans, sigma_rot, sigma_pose, name, seed, spl
 @click.option("--splits", default=None, type=CommaList(),
               help="Comma-separated splits (default: every split holding VIEW; clean: every split with ground truth).")
 @quiet_option()
-def features_cmd(store, view, anchor, splits, show_progress):
+def features_cmd(store, view, anchor, splits):
     """(Re)compute the hand-centric features of VIEW with another anchor into
     features/<anchor>_offset (closest-vertex recomputes features/closest_offset and _index).
 
@@ -667,7 +666,7 @@ def features_cmd(store, view, anchor, splits, show_progress):
     """
     from pipelines.features import compute_features
 
-    out = compute_features(store, view=view, anchor=anchor, splits=splits or None, show_progress=show_progress)
+    out = compute_features(store, view=view, anchor=anchor, splits=splits or None)
     click.echo(f"wrote {out['array']} of view {view} in {', '.join(out['splits'])}")
 
 
@@ -692,7 +691,7 @@ def features_cmd(store, view, anchor, splits, show_progress):
               help="Comma-separated splits (default: every split with hand ground truth).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing prediction view of that name.")
 @quiet_option()
-def baseline_cmd(store, view, method, name, sigma, window, polyorder, frame, splits, overwrite, show_progress):
+def baseline_cmd(store, view, method, name, sigma, window, polyorder, frame, splits, overwrite):
     """Smooth VIEW along time inside each clip (never across clips) into predictions/NAME:
     the non-learned floor a refiner must beat.
 
@@ -704,8 +703,7 @@ def baseline_cmd(store, view, method, name, sigma, window, polyorder, frame, spl
     from pipelines.baseline import run_baseline
 
     out = run_baseline(store, view=view, method=method, name=name, splits=splits or None, sigma=sigma,
-                       window=window, polyorder=polyorder, frame=frame, overwrite=overwrite,
-                       show_progress=show_progress)
+                       window=window, polyorder=polyorder, frame=frame, overwrite=overwrite)
     click.echo(f"wrote {out['view']} ({method}) in {', '.join(out['splits'])}")
 
 
@@ -723,7 +721,7 @@ def baseline_cmd(store, view, method, name, sigma, window, polyorder, frame, spl
 @_parallel_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object per view instead of the table.")
 @quiet_option()
-def eval_cmd(store, split, views, frames_sample, seed, mano, workers, scheduler, as_json, show_progress):
+def eval_cmd(store, split, views, frames_sample, seed, mano, workers, scheduler, as_json):
     """Compare views of SPLIT with its clean view: MPJPE and MPVPE (mm, unaligned, world frame),
     IV (cm^3, object voxelised solid at 2 mm inside the wrist-sealed hand), C-IoU (%, contact =
     signed distance within +-2 mm), PD (mm, deepest hand vertex inside the object) and the
@@ -737,7 +735,7 @@ def eval_cmd(store, split, views, frames_sample, seed, mano, workers, scheduler,
 
     res = evaluate_store(store, split=split, views=_view_list(views) or None, frames_sample=frames_sample, seed=seed,
                          mano=mano, workers=0 if workers is None and scheduler is None else workers,
-                         scheduler=scheduler, show_progress=show_progress)
+                         scheduler=scheduler)
     if as_json:
         click.echo(json.dumps({"split": res["split"], "frames_geometric": res["frames_geometric"],
                                "sampled": res["sampled"], "views": res["views"]}, indent=2))
@@ -788,8 +786,7 @@ def eval_cmd(store, split, views, frames_sample, seed, mano, workers, scheduler,
 @quiet_option("No progress display.")
 @resume_or_overwrite
 def train_cmd(store, view, out, train_split, val_split, model_name, preset, config_file, spatial, temporal, anchor, steps, epochs,
-              batch_size, lr, weight_decay, device, amp, workers, seed, val_every, log_every, resume, overwrite,
-              show_progress):
+              batch_size, lr, weight_decay, device, amp, workers, seed, val_every, log_every, resume, overwrite):
     """Train a refiner on STORE: windows of VIEW (input) against the clean view (target).
 
     \b
@@ -815,7 +812,7 @@ def train_cmd(store, view, out, train_split, val_split, model_name, preset, conf
                       epochs=epochs, batch_size=batch_size, lr=lr,
                       weight_decay=weight_decay, device=device, amp=amp, workers=workers, seed=seed,
                       val_every=val_every, log_every=log_every)
-    res = train(cfg, resume=resume, overwrite=overwrite, show_progress=show_progress,
+    res = train(cfg, resume=resume, overwrite=overwrite,
                 log=lambda m: click.echo(m, err=True))
     click.echo(f"run {res['out']}: step {res['step']}, best val MPJPE {res['best_val_mpjpe_mm']:.2f} mm")
 
@@ -846,7 +843,7 @@ def train_cmd(store, view, out, train_split, val_split, model_name, preset, conf
 @quiet_option()
 @resume_or_overwrite
 def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterations, w_accel, w_pose_vel, stride,
-               batch_size, device, mano, overwrite, resume, show_progress):
+               batch_size, device, mano, overwrite, resume):
     """Refine VIEW of SPLIT with a trained model: overlapping windows over every clip
     (blended, clip ends covered), then MANO post-optimisation.
 
@@ -876,7 +873,7 @@ def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterati
     res = refine_store(store, checkpoint=checkpoint, view=view, split=split, name=name, post_opt=post_opt,
                        postopt=PostOptConfig(iterations=iterations, w_accel=w_accel, w_pose_vel=w_pose_vel),
                        stride=stride, batch_size=batch_size, device=device, mano=mano, overwrite=overwrite,
-                       resume=resume, show_progress=show_progress)
+                       resume=resume)
     click.echo(f"wrote {res['view']}" + (f" and {res['coarse_view']}" if post_opt else "") + f" ({res['frames']} frames)")
     click.echo(f"  network {res['network_s_per_30_frames'] * 1000:.0f} ms per 30-frame window"
                + (f"; post-optimisation {res['post_opt_s_per_30_frames'] * 1000:.0f} ms per 30 frames, "
@@ -903,8 +900,7 @@ def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterati
                    "in a scratch store in the temp folder (TMPDIR) and removed, and STORE is only read.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 @quiet_option("No progress bar and no progress sentences (the table still prints).")
-def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations, smoke, keep_views, as_json,
-               show_progress, log):
+def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations, smoke, keep_views, as_json, log):
     """Regenerate the layout of the paper's Table 1, 3, 4 or 5 on STORE: the seeded perturbed
     views, baselines and refined predictions it needs are made in a scratch store (a copy of
     the split's clean arrays, removed at the end; STORE may be an fsspec URL) unless
@@ -918,7 +914,7 @@ def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations
 
     res = report(store, table=int(table), checkpoints=list(checkpoints), split=split, seed=seed,
                  frames_sample=frames_sample, post_opt_iterations=iterations, smoke=smoke, keep_views=keep_views,
-                 show_progress=show_progress, log=log)
+                 log=log)
     if as_json:
         click.echo(json.dumps([{"title": t["title"], "rows": {t["labels"].get(v, v): m for v, m in
                                                                t["result"]["views"].items()}} for t in res["tasks"]],
@@ -1069,7 +1065,7 @@ def validate_cmd(store, sample, seed):
               help="Comma-separated frame indices within the sequence (0-based; default all).")
 @click.option("--overwrite", is_flag=True, help="Replace a previous hoi export in --out (other files are kept).")
 @quiet_option()
-def export_cmd(store, split, sequence, hand, view, world, fmt, out, frames, overwrite, show_progress):
+def export_cmd(store, split, sequence, hand, view, world, fmt, out, frames, overwrite):
     """Write one sequence as per-frame meshes for MeshLab, Blender or any mesh tool:
     OUT/hand_NNNNN.<fmt> (MANO, 778 vertices) and OUT/object_NNNNN.<fmt> (the posed object),
     metres, NNNNN the frame index within the sequence; OUT/export.json records the store,
@@ -1085,7 +1081,7 @@ def export_cmd(store, split, sequence, hand, view, world, fmt, out, frames, over
     from pipelines.export import export_sequence
 
     res = export_sequence(store, split=split, sequence=sequence, hand=hand, view=view, world=world, fmt=fmt,
-                          out=out, frames=frames or None, overwrite=overwrite, show_progress=show_progress)
+                          out=out, frames=frames or None, overwrite=overwrite)
     where = ", world frame" if world else ""
     click.echo(f"wrote {res['frame_count']} frames of {res['sequence']} ({res['hand']} hand, view {res['view']}"
                f"{where}) as {res['format']} to {res['path']}")

@@ -117,7 +117,7 @@ def peak_rss_prepare(root: Path, subjects: list[str]) -> float:
         "from pipelines.prepare import PrepareParams, prepare_grab\n"
         "d = tempfile.mkdtemp()\n"
         "prepare_grab(%r, %r, d + '/s.zarr', params=PrepareParams(subjects=tuple(%r)), workers=0,"
-        " show_progress=False, log=lambda *a: None)\n"
+        " log=lambda *a: None)\n"
         # VmHWM, not ru_maxrss: Linux carries ru_maxrss over from the forking parent across exec
         "print([int(l.split()[1]) for l in open('/proc/self/status') if l.startswith('VmHWM')][0] / 1024)\n"
     ) % (str(ROOT), str(root), str(root / "mano"), subjects)
@@ -141,7 +141,7 @@ def main() -> None:
         from pipelines.synth import synth_grab
 
         t0 = time.perf_counter()
-        synth_grab(root, full_size=True, seed=0, show_progress=False)
+        synth_grab(root, full_size=True, seed=0)
         print(f"wrote the full-size synthetic root in {time.perf_counter() - t0:.0f} s: {root}")
     files = sorted(str(p) for p in (root / "grab").glob("s*/*.npz"))
     src_bytes = sum(os.path.getsize(f) for f in files)
@@ -155,7 +155,7 @@ def main() -> None:
 
     out = tempfile.mkdtemp()
     t0 = time.perf_counter()
-    prepare_grab(root, root / "mano", os.path.join(out, "grab.zarr"), workers=args.workers, show_progress=False,
+    prepare_grab(root, root / "mano", os.path.join(out, "grab.zarr"), workers=args.workers,
                  log=lambda *a: None)
     total = time.perf_counter() - t0
     print(f"prepare ({args.workers} dask workers): {total:.1f} s, {frames / total:,.0f} source frames/s, "

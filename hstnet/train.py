@@ -40,6 +40,7 @@ from hoidata.errors import HoiError, StoreError
 from hoidata.features import ANCHORS
 from hoidata.mano import joints_from_verts
 from hoidata.torchdata import ChunkAwareSampler
+from hoidata.progress import progress_bar, set_progress
 
 from .checkpoint import load_checkpoint
 from .model import run_model
@@ -193,7 +194,7 @@ def stop_after(steps: int) -> Iterator[None]:
         _STOP_AFTER = old
 
 
-def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, show_progress: bool | None = None,
+def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False,
           log=print) -> dict:
     """Run (or resume) a training run; returns the last logged metrics.
 
@@ -313,7 +314,6 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, sh
     t_log, seen = time.perf_counter(), 0
     from torch.utils.data import DataLoader
 
-    from hoidata.progress import progress_bar
 
     drop_last = len(sampler) >= cfg.batch_size
     stopped = False
@@ -325,7 +325,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, sh
                         # resumed run's RNG state would drift from an uninterrupted one's
                         generator=torch.Generator().manual_seed(cfg.seed),
                         multiprocessing_context="fork" if cfg.workers and sys.platform == "linux" else None)
-    with progress_bar("train", total_steps, unit="steps", enabled=show_progress if rank == 0 else False) as advance:
+    with progress_bar("train", total_steps, unit="steps", enabled=None if rank == 0 else False) as advance:
         advance(step)
         while step < total_steps and not stopped:
             sampler.set_epoch(epoch)
@@ -510,7 +510,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args([str(a) for a in (sys.argv[1:] if argv is None else argv)])
     try:
         cfg = config_from_args(args)
-        res = train(cfg, resume=args.resume, overwrite=args.overwrite, show_progress=False if args.quiet else None,
+        set_progress(False if args.quiet else None)
+        res = train(cfg, resume=args.resume, overwrite=args.overwrite,
                     log=lambda m: print(m, file=sys.stderr, flush=True))
     except HoiError as err:
         if args.debug:

@@ -41,7 +41,7 @@ def end_view(split_group, view: str, writer: SplitWriter) -> None:
 
 def run_baseline(path: str | os.PathLike, *, view: str, method: str, name: str | None = None,
                  splits: list[str] | None = None, sigma: float = 2.0, window: int = 9, polyorder: int = 2,
-                 frame: str = "world", overwrite: bool = False, show_progress: bool | None = None) -> dict:
+                 frame: str = "world", overwrite: bool = False) -> dict:
     """Smooth ``view`` clip by clip into ``predictions/<name>`` of each split, in the world's
     frame or (``frame="object"``) in the object's."""
     check_params(method, sigma=sigma, window=window, polyorder=polyorder)  # before the store is opened
@@ -84,7 +84,7 @@ def run_baseline(path: str | os.PathLike, *, view: str, method: str, name: str |
             csg["object/translation"].verify()
         inputs[s] = (src, csg, csg["clips/start"][:], lengths)
     total = sum(len(store[s]) for s in splits)
-    with progress_bar(f"baseline {method}", total, unit="frames", enabled=show_progress) as advance:
+    with progress_bar(f"baseline {method}", total, unit="frames") as advance:
         for s in splits:
             sg = group[s]
             src, csg, starts, lengths = inputs[s]

@@ -68,7 +68,7 @@ def geometric_block(task: dict) -> dict:
 def evaluate_store(path: str | os.PathLike, *, split: str = "test", views: list[str] | None = None,
                    frames_sample: int | None = None, seed: int = 0, mano: str | os.PathLike | None = None,
                    threshold: float = 0.002, pitch: float = 0.002, block: int = 64, workers: int | None = 0,
-                   scheduler: str | None = None, show_progress: bool | None = None) -> dict:
+                   scheduler: str | None = None) -> dict:
     """Metrics of each view against the clean view of ``split``.
 
     Returns ``{"split", "frames", "frames_geometric", "sampled", "views": {view: {mpjpe_mm, mpvpe_mm,
@@ -116,7 +116,7 @@ def evaluate_store(path: str | os.PathLike, *, split: str = "test", views: list[
               "hand_faces": faces, "threshold": threshold, "pitch": pitch} for i in range(0, len(frames), block)]
     parts: dict[str, dict[str, list]] = {v: {"iv": [], "pd": [], "ciou": []} for v in views}
     with dask_client(workers, scheduler) as client, \
-            progress_bar(f"eval {split}", len(frames), unit="frames", enabled=show_progress) as advance:
+            progress_bar(f"eval {split}", len(frames), unit="frames") as advance:
         for i, out in run_in_order(client, geometric_block, tasks, key_prefix=f"hoi-eval-{uuid.uuid4().hex[:8]}"):
             for v in views:
                 for k in ("iv", "pd", "ciou"):

@@ -143,8 +143,7 @@ def _local_frames(frames, n: int, where: str) -> np.ndarray:
 
 
 def export_sequence(store, *, split: str, sequence: str, hand: str | None = None, view: str = "clean",
-                    world: bool = False, fmt: str = "ply", out, frames=None, overwrite: bool = False,
-                    show_progress: bool | None = None) -> dict:
+                    world: bool = False, fmt: str = "ply", out, frames=None, overwrite: bool = False) -> dict:
     """Write the hand and the posed object of every frame of one sequence-hand as mesh files.
 
     ``store``: a store path or URL (read through :func:`hoidata.open_store`); ``split``,
@@ -225,7 +224,7 @@ def export_sequence(store, *, split: str, sequence: str, hand: str | None = None
     import trimesh
 
     batch = max(1, _POSE_BATCH_BYTES // max(1, obj_v.size * 8))
-    with progress_bar(f"export {record['sequence']}", len(local), unit="frames", enabled=show_progress) as advance:
+    with progress_bar(f"export {record['sequence']}", len(local), unit="frames") as advance:
         for b0 in range(0, len(local), batch):
             posed = np.einsum("vi,nij->nvj", obj_v, R[b0:b0 + batch]) + t[b0:b0 + batch, None, :]  # (b, V, 3)
             for j in range(len(posed)):  # one file per frame and kind: the I/O

@@ -22,7 +22,7 @@ _DESCRIPTIONS = {
 
 
 def compute_features(path: str | os.PathLike, *, view: str = "clean", anchor: str = "closest-vertex",
-                     splits: list[str] | None = None, show_progress: bool | None = None) -> dict:
+                     splits: list[str] | None = None) -> dict:
     """Write ``features/<anchor>_offset`` of ``view`` in each split, chunk block by chunk block."""
     if anchor not in ANCHORS:
         raise StoreError(f"--anchor {anchor!r}: one of {', '.join(ANCHORS)}")
@@ -45,7 +45,7 @@ def compute_features(path: str | os.PathLike, *, view: str = "clean", anchor: st
     tree_of = object_trees(points)
 
     total = sum(len(store[s]) for s in splits)
-    with progress_bar(f"features {anchor}", total, unit="frames", enabled=show_progress) as advance:
+    with progress_bar(f"features {anchor}", total, unit="frames") as advance:
         for s in splits:
             spl = store[s]
             src = spl.view(view)  # checked reads: a missing or damaged chunk is a one-line error

@@ -88,7 +88,7 @@ def perturb_block(task: dict) -> int:
 def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: str | None = None, seed: int = 0,
                   splits: list[str] | None = None, mano: str | os.PathLike | None = None,
                   workers: int | None = None, scheduler: str | None = None, resume: bool = False,
-                  overwrite: bool = False, block_chunks: int = 4, show_progress: bool | None = None,
+                  overwrite: bool = False, block_chunks: int = 4,
                   log=print) -> dict:
     """Write ``<split>/perturbed/<name>`` for each split; returns a summary.
 
@@ -167,7 +167,7 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
     total = sum(group[s]["hand/verts"].shape[0] for s in splits)
     written = 0
     with dask_client(workers, scheduler) as client, \
-            progress_bar(f"perturb {name}", total, unit="frames", enabled=show_progress) as advance:
+            progress_bar(f"perturb {name}", total, unit="frames") as advance:
         advance(total - sum(t["stop"] - t["start"] for t in tasks))
         for i, n in run_in_order(client, perturb_block, tasks, key_prefix=f"hoi-perturb-{uuid.uuid4().hex[:8]}"):
             ledger.commit([{"split": tasks[i]["split"], "start": tasks[i]["start"]}])

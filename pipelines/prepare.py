@@ -140,20 +140,20 @@ def _fresh_store(out: str, attributes: dict):
 
 def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os.PathLike, *,
                  params: PrepareParams | None = None, workers: int | None = None, scheduler: str | None = None,
-                 resume: bool = False, overwrite: bool = False, show_progress: bool | None = None,
+                 resume: bool = False, overwrite: bool = False,
                  log=print) -> dict:
     """Convert a GRAB root into a store at ``out``; returns a summary dict."""
     params = params or PrepareParams()
     check_store_out(out)  # a refused --out fails before any input is read (run_prepare checks again)
     plan = grab_plan(root, mano, params, log)
     return run_prepare(plan, out, params=params, workers=workers, scheduler=scheduler, resume=resume,
-                       overwrite=overwrite, show_progress=show_progress, log=log)
+                       overwrite=overwrite, log=log)
 
 
 def prepare_ho3d(root: str | os.PathLike, mano: str | os.PathLike, models: str | os.PathLike,
                  out: str | os.PathLike, *, params: PrepareParams | None = None, fps: float = 30.0,
                  workers: int | None = None, scheduler: str | None = None, resume: bool = False,
-                 overwrite: bool = False, show_progress: bool | None = None, log=print) -> dict:
+                 overwrite: bool = False, log=print) -> dict:
     """Convert an HO3D (v2/v3) root into a store at ``out`` with the same stages as GRAB.
 
     Frames listed in ``train.txt`` and annotated; MANO with the full 45-D pose and the
@@ -170,7 +170,7 @@ def prepare_ho3d(root: str | os.PathLike, mano: str | os.PathLike, models: str |
     check_store_out(out)  # a refused --out fails before any input is read (run_prepare checks again)
     plan = ho3d_plan(root, mano, models, params, fps=fps, log=log)
     return run_prepare(plan, out, params=params, workers=workers, scheduler=scheduler, resume=resume,
-                       overwrite=overwrite, show_progress=show_progress, log=log)
+                       overwrite=overwrite, log=log)
 
 
 def _run_task(task_fn: Callable[[dict], list[HandFrames]], task: dict) -> list[HandFrames]:
@@ -193,7 +193,7 @@ def _warm_worker(_: int) -> bool:
 
 def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PrepareParams, workers: int | None = None,
                 scheduler: str | None = None, resume: bool = False, overwrite: bool = False,
-                show_progress: bool | None = None, log=print) -> dict:
+                log=print) -> dict:
     """The source-independent part of every ``hoi prepare``: store, ledger, dask tasks, writes."""
     out = os.fspath(out)
     t0 = time.perf_counter()
@@ -333,7 +333,7 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
 
         counts: dict[str, int] = {}
         src_frames = 0
-        with progress_bar(f"prepare {plan.source_layout}", len(tasks), unit="sequences", enabled=show_progress,
+        with progress_bar(f"prepare {plan.source_layout}", len(tasks), unit="sequences",
                              rate_label="source frames") as advance:
             advance(resume_from)
             run = run_in_order(client, functools.partial(_run_task, plan.task_fn), [tasks[i] for i in todo],

@@ -38,7 +38,7 @@ from .ledger import Ledger, remove_partial_writes
 def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view: str, split: str = "test",
                  name: str = "hstnet", post_opt: bool = True, postopt: PostOptConfig | None = None,
                  stride: int = 15, batch_size: int = 16, device: str = "cpu", mano: str | None = None,
-                 overwrite: bool = False, resume: bool = False, show_progress: bool | None = None) -> dict:
+                 overwrite: bool = False, resume: bool = False) -> dict:
     """Refine ``view`` of ``split`` with the model in ``checkpoint``; returns a summary with timings.
 
     Resumable: a ledger beside the store records, after each clip, what each output view
@@ -132,7 +132,7 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
     coarse_w = writers[coarse_name]
     fine_w = writers.get(out_name) if post_opt else None
     has_params = "hand/params/hand_pose" in src
-    with progress_bar(f"refine {split}", int(cl.sum()), unit="frames", enabled=show_progress) as advance:
+    with progress_bar(f"refine {split}", int(cl.sum()), unit="frames") as advance:
         advance(int(cl[:first].sum()))
         for j in range(first, len(cs)):
             a, n = cs[j], cl[j]

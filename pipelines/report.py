@@ -29,7 +29,7 @@ from hoidata import open_store
 from hoidata import store as st
 from hoidata.errors import HoiError, InputError
 from hoidata.perturb import Sigmas
-from hoidata.progress import progress_bar
+from hoidata.progress import progress_bar, progress_enabled
 
 from .baseline import run_baseline
 from .evaluate import evaluate_store, format_table
@@ -225,14 +225,15 @@ def _steps(tasks: list, table: int, checkpoints: list) -> int:
 
 def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | None = None, split: str = "test",
            seed: int = 0, frames_sample: int | None = None, post_opt_iterations: int = 200,
-           smoke: bool = False, keep_views: bool = False, show_progress: bool | None = None, log=print) -> dict:
+           smoke: bool = False, keep_views: bool = False, log=print) -> dict:
     """Build one of the paper's tables on ``split`` of the store at ``path``.
 
     Returns ``{"table", "store", "split", "views_kept", "tasks": [{title, labels, result}], "text"}``;
     ``result`` is :func:`pipelines.evaluate.evaluate_store`'s (metrics in mm, cm^3 and %) and
     ``labels`` maps each view to its row. ``keep_views`` writes the views into the store (else
     they live in a scratch store that is removed, and the store is only read). ``log`` gets one
-    sentence per stage; ``show_progress`` (None: on a terminal) shows a bar over all stages.
+    sentence per stage; a bar over all stages follows :func:`hoidata.progress.set_progress` (the
+    stages draw none of their own).
     """
     p = os.fspath(path)
     checkpoints = [os.fspath(c) for c in (checkpoints or [])]
@@ -253,8 +254,8 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
     try:
         if not keep_views:
             tmp, work = make_scratch_store(p, split, per_task, log)
-        with progress_bar(f"hoi report, table {table}", _steps(tasks, table, checkpoints), unit="steps",
-                          enabled=show_progress) as advance:
+        with progress_bar(f"hoi report, table {table}", _steps(tasks, table, checkpoints), unit="steps") as advance, \
+                progress_enabled(False):
             for title, mode, sig, name in tasks:
                 view = f"perturbed/{name}"
                 noise = f"{_noise_words(sig)}, seed {seed}"
@@ -267,15 +268,14 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
                 else:
                     log(f"{title}: perturbing the {split} split ({noise}).")
                     perturb_store(work, mode=mode, sigmas=sig, name=name, seed=seed, splits=[split], workers=0,
-                                  overwrite=True, show_progress=False, log=lambda *a, **k: None)
+                                  overwrite=True, log=lambda *a, **k: None)
                 advance()
                 views, labels = [view], {view: "Perturbation"}
                 if table == 1:
                     for suffix, method, kw, label in BASELINES:
                         bname = f"{name}-{suffix}"
                         log(f"{title}: {BASELINE_WORDS[suffix]}.")
-                        run_baseline(work, view=view, method=method, name=bname, splits=[split], overwrite=True,
-                                     show_progress=False, **kw)
+                        run_baseline(work, view=view, method=method, name=bname, splits=[split], overwrite=True, **kw)
                         views.append(f"predictions/{bname}")
                         labels[f"predictions/{bname}"] = label
                         advance()
@@ -284,7 +284,7 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
                     log(f"{title}: refining with {ck} (post-optimisation {post_opt_iterations} iterations per "
                         "clip).")
                     refine_store(work, checkpoint=ck, view=view, split=split, name=rname, overwrite=True,
-                                 postopt=PostOptConfig(iterations=post_opt_iterations), show_progress=False)
+                                 postopt=PostOptConfig(iterations=post_opt_iterations))
                     lab = labels_of[ck]
                     views.append(f"predictions/{rname}")
                     labels[f"predictions/{rname}"] = lab
@@ -298,7 +298,7 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
                 log(f"{title}: evaluating {len(views)} view{'s' if len(views) != 1 else ''} on {frames} "
                     f"frames{sample}.")
                 res = evaluate_store(work, split=split, views=views, frames_sample=frames_sample, seed=seed,
-                                     workers=0, show_progress=False)
+                                     workers=0)
                 res["store"] = p
                 advance()
                 out["tasks"].append({"title": title, "labels": labels, "result": res})

@@ -11,8 +11,7 @@ from hoidata.outputs import SYNTHETIC_MARKER, check_root_out
 
 
 def synth_grab(out: str | os.PathLike, *, subjects: int = 2, sequences_per_subject: int = 6,
-               frames: int = 480, seed: int = 0, full_size: bool = False,
-               show_progress: bool | None = None) -> dict:
+               frames: int = 480, seed: int = 0, full_size: bool = False) -> dict:
     """Write a synthetic GRAB root (``grab/``, ``tools/``, ``mano/``) at ``out``.
 
     Returns the generator's summary (paths, counts, seed). ``out`` must be new, empty or a
@@ -20,7 +19,7 @@ def synth_grab(out: str | os.PathLike, *, subjects: int = 2, sequences_per_subje
     """
     check_root_out(out)
     total = subjects * sequences_per_subject
-    with progress_bar("synth grab", total, unit="sequences", enabled=show_progress) as advance:
+    with progress_bar("synth grab", total, unit="sequences") as advance:
         summary = write_grab_root(out, subjects=subjects, sequences_per_subject=sequences_per_subject,
                                   frames=frames, seed=seed, full_size=full_size,
                                   progress=lambda done, tot: advance(1, total=tot))

@@ -22,7 +22,7 @@ def grab_root(tmp_path_factory) -> Path:
     from pipelines.synth import synth_grab
 
     out = tmp_path_factory.mktemp("grab") / "grab-synth"
-    synth_grab(out, seed=0, show_progress=False)
+    synth_grab(out, seed=0)
     return out
 
 
@@ -37,7 +37,7 @@ def store(grab_root, mano_dir, tmp_path_factory) -> Path:
     from pipelines.prepare import prepare_grab
 
     out = tmp_path_factory.mktemp("store") / "grab.zarr"
-    prepare_grab(grab_root, mano_dir, out, workers=0, show_progress=False, log=lambda *a: None)
+    prepare_grab(grab_root, mano_dir, out, workers=0, log=lambda *a: None)
     return out
 
 
@@ -73,8 +73,7 @@ def ho3d_eval_store(ho3d_root, tmp_path_factory) -> Path:
 
     out = tmp_path_factory.mktemp("ho3d-eval") / "ho3d-eval.zarr"
     prepare_ho3d(ho3d_root, ho3d_root / "mano", ho3d_root / "models", out,
-                 params=PrepareParams(step=1, hands="right", include_evaluation=True), workers=0,
-                 show_progress=False, log=quiet)
+                 params=PrepareParams(step=1, hands="right", include_evaluation=True), workers=0, log=quiet)
     return out
 
 

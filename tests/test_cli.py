@@ -132,8 +132,10 @@ def captured(monkeypatch, tmp_path):
 @pytest.fixture
 def recorded(monkeypatch):
     """The pipelines of perturb, features, baseline, export, show (PNG), refine and prepare
-    replaced by recorders: ``recorded[cmd]`` lists the keyword arguments of each call. The
+    replaced by recorders: ``recorded[cmd]`` lists the keyword arguments of each call, plus
+    ``progress``: the :func:`hoidata.progress.set_progress` setting the call ran under. The
     prepare recorders call ``log("logged")`` (the line a command prints on stderr)."""
+    from hoidata import progress
     import pipelines.baseline
     import pipelines.export
     import pipelines.features
@@ -147,7 +149,7 @@ def recorded(monkeypatch):
 
     def record(name, result):
         def fake(*args, **kwargs):
-            calls[name].append(kwargs)
+            calls[name].append({**kwargs, "progress": progress._enabled})
             if "log" in kwargs:
                 kwargs["log"]("logged")
             return result
@@ -169,7 +171,7 @@ def recorded(monkeypatch):
 
 def test_comma_lists_and_quiet_as_the_pipelines_get_them(recorded, tmp_path):
     """--splits / --subjects / --frames: stripped items ("" and no option: every one); --quiet:
-    show_progress False (else None) and no log lines."""
+    progress bars off (else on a terminal) and no log lines."""
     s = str(tmp_path / "s.zarr")
     cases = [("perturb", ["perturb", s, "--mode", "pose"]), ("features", ["features", s]),
              ("baseline", ["baseline", s, "--view", "perturbed/pose", "--method", "gaussian"])]
@@ -180,15 +182,15 @@ def test_comma_lists_and_quiet_as_the_pipelines_get_them(recorded, tmp_path):
                 r = CliRunner().invoke(cli, [*argv, *extra, *(["--quiet"] if quiet else [])])
                 assert r.exit_code == 0, (cmd, r.output)
                 kw = recorded[cmd][-1]
-                assert kw["splits"] == splits and kw["show_progress"] is (False if quiet else None), (cmd, extra, kw)
+                assert kw["splits"] == splits and kw["progress"] is (False if quiet else None), (cmd, extra, kw)
     grab = ["prepare", "grab", str(tmp_path), "--mano", str(tmp_path), "--out", s]
     for extra, subjects in (([], ()), (["--subjects", "s1, s2"], ("s1", "s2"))):
         r = CliRunner().invoke(cli, [*grab, *extra])
         assert r.exit_code == 0 and r.stderr == "logged\n", r.output
         kw = recorded["prepare grab"][-1]
-        assert kw["params"].subjects == subjects and kw["show_progress"] is None
+        assert kw["params"].subjects == subjects and kw["progress"] is None
     r = CliRunner().invoke(cli, [*grab, "--quiet"])
-    assert r.exit_code == 0 and r.stderr == "" and recorded["prepare grab"][-1]["show_progress"] is False
+    assert r.exit_code == 0 and r.stderr == "" and recorded["prepare grab"][-1]["progress"] is False
     r = CliRunner().invoke(cli, ["prepare", "ho3d", str(tmp_path), "--mano", str(tmp_path), "--models", str(tmp_path),
                                  "--out", s])
     assert r.exit_code == 0 and r.stderr == "logged\n" and recorded["prepare ho3d"][-1]["params"].step == 1

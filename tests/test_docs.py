@@ -19,7 +19,7 @@ def test_store_md_examples_run(store, tmp_path):
 
     demo = tmp_path / "grab.zarr"
     shutil.copytree(store, demo)
-    perturb_store(demo, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0, show_progress=False)
+    perturb_store(demo, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0)
     text = (DOCS / "store.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert len(blocks) >= 6

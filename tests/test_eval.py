@@ -22,7 +22,7 @@ def estore(store, tmp_path_factory):
     out = tmp_path_factory.mktemp("eval") / "e.zarr"
     shutil.copytree(store, out)
     perturb_store(out, mode="translation", sigmas=mode_sigmas("translation"), seed=1, workers=0,
-                  splits=["test"], show_progress=False)
+                  splits=["test"])
     r = CliRunner().invoke(cli, ["baseline", str(out), "--view", "perturbed/translation", "--method", "gaussian",
                                  "--sigma", "2", "--splits", "test", "--quiet"])
     assert r.exit_code == 0, r.output

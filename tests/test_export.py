@@ -108,7 +108,7 @@ def test_export_matches_plain_zarr(store, tmp_path, fmt, atol):
     n = len(raw["frames"])
     local = [0, n // 2, n - 1]
     out = tmp_path / "meshes"
-    res = export_sequence(store, split=split, sequence=name, fmt=fmt, out=out, frames=local, show_progress=False)
+    res = export_sequence(store, split=split, sequence=name, fmt=fmt, out=out, frames=local)
     _check_export(out, raw, fmt, local, atol=atol)
     assert sorted(os.listdir(out)) == sorted(["export.json"] + [f"{k}_{i:05d}.{fmt}" for i in local
                                                                 for k in ("hand", "object")])
@@ -127,12 +127,11 @@ def test_left_hand_stored_and_world(store, tmp_path):
     raw = _raw(store, split, name, "left")
     n = len(raw["frames"])
     local = [0, n - 1]
-    export_sequence(store, split=split, sequence=name, hand="left", out=tmp_path / "stored", frames=local,
-                    show_progress=False)
+    export_sequence(store, split=split, sequence=name, hand="left", out=tmp_path / "stored", frames=local)
     _check_export(tmp_path / "stored", raw, "ply", local, atol=1e-6)  # mirrored entry, right-hand faces
     assert raw["entry"] != raw["plain_entry"]
     res = export_sequence(store, split=split, sequence=name, hand="left", world=True, out=tmp_path / "world",
-                          frames=local, show_progress=False)
+                          frames=local)
     _check_export(tmp_path / "world", raw, "ply", local, world_left=True, atol=1e-6)
     assert res["world"] and res["object_entry"] == raw["plain_entry"]
     for i in local:  # the world export is the stored one x-negated, vertex for vertex
@@ -145,8 +144,7 @@ def test_left_hand_stored_and_world(store, tmp_path):
 def test_a_right_hand_is_the_same_in_world(store, tmp_path):
     split, name = _pick(store, "right")
     for w in (False, True):
-        export_sequence(store, split=split, sequence=name, world=w, out=tmp_path / str(w), frames=[1],
-                        show_progress=False)
+        export_sequence(store, split=split, sequence=name, world=w, out=tmp_path / str(w), frames=[1])
     for kind in ("hand", "object"):
         assert (tmp_path / "False" / f"{kind}_00001.ply").read_bytes() == (tmp_path / "True" / f"{kind}_00001.ply").read_bytes()
 
@@ -155,7 +153,7 @@ def test_overwrite_rules(store, tmp_path):
     split, name = _pick(store, "right")
 
     def run(out, **kw):
-        return export_sequence(store, split=split, sequence=name, out=out, show_progress=False, **kw)
+        return export_sequence(store, split=split, sequence=name, out=out, **kw)
 
     foreign = tmp_path / "foreign"
     foreign.mkdir()

@@ -204,7 +204,7 @@ def test_base_none_predicts_positions_outright(template):
 def tstore(store, tmp_path_factory):
     out = tmp_path_factory.mktemp("train") / "t.zarr"
     shutil.copytree(store, out)
-    perturb_store(out, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0, show_progress=False)
+    perturb_store(out, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0)
     return out
 
 
@@ -277,11 +277,11 @@ def test_tiny_run_writes_its_files_and_resumes(tstore, tmp_path):
 def test_resume_mid_run_equals_uninterrupted(tstore, tmp_path):
     base = dict(store=str(tstore), view="perturbed/balanced", preset="tiny", steps=6, batch_size=4,
                 val_every=100, log_every=1)
-    train(TrainConfig(out=str(tmp_path / "a"), **base), show_progress=False, log=lambda *_: None)
+    train(TrainConfig(out=str(tmp_path / "a"), **base), log=lambda *_: None)
     with stop_after(4):
-        train(TrainConfig(out=str(tmp_path / "b"), **base), show_progress=False, log=lambda *_: None)
+        train(TrainConfig(out=str(tmp_path / "b"), **base), log=lambda *_: None)
     assert load_checkpoint(tmp_path / "b" / "last.pt")["step"] == 4
-    train(TrainConfig(out=str(tmp_path / "b"), **base), resume=True, show_progress=False, log=lambda *_: None)
+    train(TrainConfig(out=str(tmp_path / "b"), **base), resume=True, log=lambda *_: None)
     a, b = load_checkpoint(tmp_path / "a" / "last.pt"), load_checkpoint(tmp_path / "b" / "last.pt")
     assert a["step"] == b["step"] == 6
     for k in a["model"]:

@@ -28,8 +28,8 @@ def pstore(store, tmp_path_factory):
     """A copy of the session store with a balanced view and a translation view."""
     out = tmp_path_factory.mktemp("perturbed") / "p.zarr"
     shutil.copytree(store, out)
-    perturb_store(out, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0, show_progress=False)
-    perturb_store(out, mode="translation", sigmas=mode_sigmas("translation"), seed=0, workers=0, show_progress=False)
+    perturb_store(out, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0)
+    perturb_store(out, mode="translation", sigmas=mode_sigmas("translation"), seed=0, workers=0)
     return out
 
 
@@ -63,7 +63,7 @@ def test_same_view_for_any_partition_and_workers(pstore, tmp_path):
     other = tmp_path / "q.zarr"
     shutil.copytree(pstore, other)
     perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=2, block_chunks=1,
-                  overwrite=True, show_progress=False)
+                  overwrite=True)
     assert _view_digest(other, "perturbed/balanced") == _view_digest(pstore, "perturbed/balanced")
 
 
@@ -84,8 +84,7 @@ def test_mano_override_reaches_the_workers(pstore, mano_dir, tmp_path):
     moved = tmp_path / "mano-moved"
     shutil.copytree(mano_dir, moved)
     with pytest.raises(StoreError, match="pass --mano"):
-        perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, name="b2", workers=0,
-                      show_progress=False)
+        perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, name="b2", workers=0)
     assert "perturbed/b2" not in zarr.open_group(str(other), mode="r")["test"]
     wrong = tmp_path / "mano-wrong"
     wrong.mkdir()
@@ -93,10 +92,10 @@ def test_mano_override_reaches_the_workers(pstore, mano_dir, tmp_path):
         shutil.copy(moved / "MANO_LEFT.pkl", wrong / f.name)
     with pytest.raises(InputError, match="sha256"):
         perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, name="b2", mano=wrong,
-                      workers=0, show_progress=False)
+                      workers=0)
     assert "perturbed/b2" not in zarr.open_group(str(other), mode="r")["test"]
     perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, name="b2", mano=moved, workers=2,
-                  block_chunks=1, show_progress=False)
+                  block_chunks=1)
     a = {k.replace("perturbed/b2", "perturbed/balanced"): v for k, v in _view_digest(other, "perturbed/b2").items()}
     assert len(a) > 0 and a == _view_digest(pstore, "perturbed/balanced")
 
@@ -105,13 +104,11 @@ def test_resume_after_a_crash(pstore, store, tmp_path):
     other = tmp_path / "r.zarr"
     shutil.copytree(store, other)
     with inject_failure(after=1), pytest.raises(RuntimeError, match="injected"):
-        perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0, block_chunks=1,
-                      show_progress=False)
+        perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0, block_chunks=1)
     with pytest.raises(StoreError, match="incomplete"):
-        perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0,
-                      show_progress=False)
+        perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0)
     perturb_store(other, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0, block_chunks=1,
-                  resume=True, show_progress=False)
+                  resume=True)
     assert _view_digest(other, "perturbed/balanced") == _view_digest(pstore, "perturbed/balanced")
 
 
@@ -166,9 +163,9 @@ def test_perturbed_store_validates(pstore):
 
 def test_unknown_split_and_bad_name(pstore):
     with pytest.raises(StoreError, match="split 'nope'"):
-        perturb_store(pstore, mode="pose", sigmas=Sigmas(pose=0.3), splits=["nope"], workers=0, show_progress=False)
+        perturb_store(pstore, mode="pose", sigmas=Sigmas(pose=0.3), splits=["nope"], workers=0)
     with pytest.raises(StoreError, match="--name"):
-        perturb_store(pstore, mode="pose", sigmas=Sigmas(pose=0.3), name="../x", workers=0, show_progress=False)
+        perturb_store(pstore, mode="pose", sigmas=Sigmas(pose=0.3), name="../x", workers=0)
 
 
 def test_alternative_anchors(pstore):

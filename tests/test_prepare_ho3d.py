@@ -300,9 +300,8 @@ def test_evaluation_resumes_on_two_workers_to_the_same_bytes(ho3d_root, ho3d_eva
     params = PrepareParams(step=1, hands="right", include_evaluation=True)
     args = (ho3d_root, ho3d_root / "mano", ho3d_root / "models", out)
     with inject_failure(after=3), pytest.raises(RuntimeError, match="injected"):  # the 3 train sequences done
-        prepare_ho3d(*args, params=params, workers=0, show_progress=False, log=quiet)
+        prepare_ho3d(*args, params=params, workers=0, log=quiet)
     with pytest.raises(StoreError, match="started with other parameters"):
-        prepare_ho3d(*args, params=PrepareParams(step=1, hands="right"), workers=0, resume=True,
-                     show_progress=False, log=quiet)
-    prepare_ho3d(*args, params=params, workers=2, resume=True, show_progress=False, log=quiet)
+        prepare_ho3d(*args, params=PrepareParams(step=1, hands="right"), workers=0, resume=True, log=quiet)
+    prepare_ho3d(*args, params=params, workers=2, resume=True, log=quiet)
     assert tree_digest(out) == tree_digest(ho3d_eval_store)

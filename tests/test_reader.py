@@ -107,8 +107,7 @@ def test_perturbed_view_of_a_sequence(store, tmp_path):
 
     copy = tmp_path / "grab.zarr"
     shutil.copytree(store, copy)
-    perturb_store(copy, mode="balanced", sigmas=Sigmas(trans=0.01, rot=0.05, pose=0.3), splits=["test"], workers=0,
-                  show_progress=False)
+    perturb_store(copy, mode="balanced", sigmas=Sigmas(trans=0.01, rot=0.05, pose=0.3), splits=["test"], workers=0)
     split = open_store(copy)["test"]
     assert split.views == ["clean", "perturbed/balanced"]
     name, hand = split.sequences[-1]

@@ -108,7 +108,7 @@ def refined(store, tmp_path_factory):
     d = tmp_path_factory.mktemp("refine")
     out = d / "r.zarr"
     shutil.copytree(store, out)
-    perturb_store(out, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0, show_progress=False)
+    perturb_store(out, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0)
     run = d / "run"
     r = CliRunner().invoke(cli, ["train", str(out), "--view", "perturbed/balanced", "--out", str(run), "--preset",
                                  "tiny", "--steps", "2", "--batch-size", "4", "--quiet"])
@@ -186,7 +186,7 @@ def test_object_centre_is_the_same_in_training_and_in_refine(refined, tmp_path, 
     monkeypatch.setattr(pr, "refine_clip", clip_spy)
     monkeypatch.setattr(hm, "run_model", run_spy)
     pr.refine_store(store, checkpoint=run / "best.pt", view="perturbed/balanced", split="test", name="centres",
-                    post_opt=False, stride=15, batch_size=4, show_progress=False)
+                    post_opt=False, stride=15, batch_size=4)
     g = zarr.open_group(str(store), mode="r")
     sg = g["test"]
     cs, cl = sg["clips/start"][:], sg["clips/length"][:]

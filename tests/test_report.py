@@ -63,9 +63,9 @@ def user(store, tmp_path_factory):
     d = tmp_path_factory.mktemp("report")
     out = copy(store, d / "user.zarr")
     perturb_store(out, mode="balanced", sigmas=mode_sigmas("balanced"), splits=["train", "val"], seed=0, workers=0,
-                  show_progress=False, log=lambda *a: None)
+                  log=lambda *a: None)
     train(TrainConfig(store=str(out), out=str(d / "run"), preset="tiny", steps=2, batch_size=4, val_every=100,
-                      val_windows=4, device="cpu"), show_progress=False, log=lambda *a: None)
+                      val_windows=4, device="cpu"), log=lambda *a: None)
     return out, str(d / "run" / "best.pt")
 
 

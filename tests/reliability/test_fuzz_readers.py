@@ -76,7 +76,7 @@ def grab_fuzz(tmp_path_factory):
     from pipelines.synth import synth_grab
 
     d = tmp_path_factory.mktemp("fuzz-grab")
-    synth_grab(d / "root", subjects=1, sequences_per_subject=1, frames=120, seed=1, show_progress=False)
+    synth_grab(d / "root", subjects=1, sequences_per_subject=1, frames=120, seed=1)
     src = sorted((d / "root" / "grab" / "s1").glob("*.npz"))[0]
     raw = np.load(src, allow_pickle=True)
     base = {k: raw[k].item() if raw[k].dtype == object else raw[k] for k in raw.files}

@@ -69,7 +69,7 @@ def tiny_root(tmp_path_factory) -> Path:
     from pipelines.synth import synth_grab
 
     root = tmp_path_factory.mktemp("limits") / "root"
-    synth_grab(root, subjects=1, sequences_per_subject=2, frames=240, seed=0, show_progress=False)
+    synth_grab(root, subjects=1, sequences_per_subject=2, frames=240, seed=0)
     return root
 
 

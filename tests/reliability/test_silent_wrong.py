@@ -278,7 +278,7 @@ def small_root(tmp_path_factory):
     from pipelines.synth import synth_grab
 
     root = tmp_path_factory.mktemp("sw-grab") / "root"
-    synth_grab(root, subjects=1, sequences_per_subject=2, frames=240, seed=0, show_progress=False)
+    synth_grab(root, subjects=1, sequences_per_subject=2, frames=240, seed=0)
     return root
 
 
