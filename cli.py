@@ -22,7 +22,7 @@ import click
 from hoidata import __version__
 from hoidata import checks as B  # the bounds of the float options
 from hoidata.errors import HoiError
-from hoidata.progress import progress_enabled
+from hoidata.progress import log_lines, progress_enabled
 
 
 class HoiGroup(click.Group):
@@ -273,32 +273,17 @@ def _view_list(values) -> list[str]:
     return [v for value in values for v in value]
 
 
-def _silent(*args, **kwargs) -> None:
-    """The ``log`` of a --quiet command."""
-
-
-def _to_stderr(message: str) -> None:
-    """The ``log`` of a command: one line on ``sys.stderr`` as it is at call time (rich's bar
-    replaces it while it runs, so the line prints above the bar)."""
-    click.echo(message, file=sys.stderr)
-
-
 def quiet_option(help: str = "No progress bar."):
     """Add ``--quiet`` to a command (put it where --quiet goes in the option list). The command
     runs under :func:`hoidata.progress.progress_enabled` ``(False)`` with --quiet, else ``(None)``
-    (a bar when stderr is a terminal); a command with a ``log`` parameter receives ``log``: the
-    lines on stderr, nothing with --quiet."""
+    (a bar when stderr is a terminal), and under :func:`hoidata.progress.log_lines`: the
+    pipelines' sentences one line each on stderr, none with --quiet."""
     import functools
-    import inspect
 
     def decorate(f):
-        takes_log = "log" in inspect.signature(f).parameters
-
         @functools.wraps(f)
         def run(*args, quiet: bool, **kwargs):
-            if takes_log:
-                kwargs["log"] = _silent if quiet else _to_stderr
-            with progress_enabled(False if quiet else None):
+            with progress_enabled(False if quiet else None), log_lines(None if quiet else "stderr"):
                 return f(*args, **kwargs)
 
         return click.option("--quiet", is_flag=True, help=help)(run)
@@ -521,7 +506,7 @@ def _prepare_options(*, mano_help: str, step: int, step_max: int, step_help: str
     after_split_file=[click.option("--subjects", default=None, type=CommaList(),
                                    help="Comma-separated subjects to include, e.g. s1,s2 (default: all).")])
 def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window, stride, splits_file, subjects,
-                     seed, chunk, workers, scheduler, resume, overwrite, skip_bad, log):
+                     seed, chunk, workers, scheduler, resume, overwrite, skip_bad):
     """Convert the GRAB root ROOT (holding grab/ and tools/, or ROOT/grab) into a store.
 
     \b
@@ -543,7 +528,7 @@ def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window,
                            stride=stride, splits=load_splits(splits_file), subjects=tuple(subjects or ()),
                            seed=seed, chunk=chunk, skip_bad=skip_bad)
     summary = prepare_grab(root, mano, out, params=params, workers=workers, scheduler=scheduler, resume=resume,
-                           overwrite=overwrite, log=log)
+                           overwrite=overwrite)
     _echo_prepared(out, summary)
 
 
@@ -567,7 +552,7 @@ def prepare_grab_cmd(root, mano, out, step, hands, max_distance, points, window,
              "a tracker's output into it with `hoi refine --tracker ... --split evaluation`. The GT "
              "splits are unchanged.")])
 def prepare_ho3d_cmd(root, mano, models, out, step, fps, max_distance, points, window, stride, splits_file,
-                     include_evaluation, seed, chunk, workers, scheduler, resume, overwrite, skip_bad, log):
+                     include_evaluation, seed, chunk, workers, scheduler, resume, overwrite, skip_bad):
     """Convert the HO3D root ROOT (train/, train.txt) into a store with the same contract and
     stages as GRAB: frames listed in train.txt and annotated, MANO with the full pose and
     betas, objects posed from HO3D's column convention (stored rotation = R^T), the distance
@@ -596,7 +581,7 @@ def prepare_ho3d_cmd(root, mano, models, out, step, fps, max_distance, points, w
                            stride=stride, splits=load_splits(splits_file, "sequence"), seed=seed, chunk=chunk,
                            skip_bad=skip_bad, include_evaluation=include_evaluation)
     summary = prepare_ho3d(root, mano, models, out, params=params, fps=fps, workers=workers, scheduler=scheduler,
-                           resume=resume, overwrite=overwrite, log=log)
+                           resume=resume, overwrite=overwrite)
     _echo_prepared(out, summary)
 
 
@@ -640,8 +625,9 @@ def perturb_cmd(store, mode, sigma_trans, sigma_rot, sigma_pose, name, seed, spl
     from pipelines.perturb import perturb_store
 
     sig = mode_sigmas(mode, sigma_trans, sigma_rot, sigma_pose)
-    summary = perturb_store(store, mode=mode, sigmas=sig, name=name, seed=seed, splits=splits or None, mano=mano,
-                            workers=workers, scheduler=scheduler, resume=resume, overwrite=overwrite)
+    with log_lines("stdout"):  # its sentence (a complete view, with --resume) on stdout, --quiet or not
+        summary = perturb_store(store, mode=mode, sigmas=sig, name=name, seed=seed, splits=splits or None,
+                                mano=mano, workers=workers, scheduler=scheduler, resume=resume, overwrite=overwrite)
     click.echo(f"wrote {summary['view']} (trans {sig.trans} m, rot {sig.rot} rad, pose {sig.pose}, seed {seed})")
     for split, n in summary["splits"].items():
         click.echo(f"  {split:<5} {n:>7} frames")
@@ -812,8 +798,8 @@ def train_cmd(store, view, out, train_split, val_split, model_name, preset, conf
                       epochs=epochs, batch_size=batch_size, lr=lr,
                       weight_decay=weight_decay, device=device, amp=amp, workers=workers, seed=seed,
                       val_every=val_every, log_every=log_every)
-    res = train(cfg, resume=resume, overwrite=overwrite,
-                log=lambda m: click.echo(m, err=True))
+    with log_lines("stderr"):  # its sentences with --quiet too
+        res = train(cfg, resume=resume, overwrite=overwrite)
     click.echo(f"run {res['out']}: step {res['step']}, best val MPJPE {res['best_val_mpjpe_mm']:.2f} mm")
 
 
@@ -900,7 +886,7 @@ def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterati
                    "in a scratch store in the temp folder (TMPDIR) and removed, and STORE is only read.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 @quiet_option("No progress bar and no progress sentences (the table still prints).")
-def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations, smoke, keep_views, as_json, log):
+def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations, smoke, keep_views, as_json):
     """Regenerate the layout of the paper's Table 1, 3, 4 or 5 on STORE: the seeded perturbed
     views, baselines and refined predictions it needs are made in a scratch store (a copy of
     the split's clean arrays, removed at the end; STORE may be an fsspec URL) unless
@@ -913,8 +899,7 @@ def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations
     from pipelines.report import report
 
     res = report(store, table=int(table), checkpoints=list(checkpoints), split=split, seed=seed,
-                 frames_sample=frames_sample, post_opt_iterations=iterations, smoke=smoke, keep_views=keep_views,
-                 log=log)
+                 frames_sample=frames_sample, post_opt_iterations=iterations, smoke=smoke, keep_views=keep_views)
     if as_json:
         click.echo(json.dumps([{"title": t["title"], "rows": {t["labels"].get(v, v): m for v, m in
                                                                t["result"]["views"].items()}} for t in res["tasks"]],

@@ -116,8 +116,7 @@ def peak_rss_prepare(root: Path, subjects: list[str]) -> float:
         "import resource, sys, tempfile; sys.path.insert(0, %r)\n"
         "from pipelines.prepare import PrepareParams, prepare_grab\n"
         "d = tempfile.mkdtemp()\n"
-        "prepare_grab(%r, %r, d + '/s.zarr', params=PrepareParams(subjects=tuple(%r)), workers=0,"
-        " log=lambda *a: None)\n"
+        "prepare_grab(%r, %r, d + '/s.zarr', params=PrepareParams(subjects=tuple(%r)), workers=0)\n"
         # VmHWM, not ru_maxrss: Linux carries ru_maxrss over from the forking parent across exec
         "print([int(l.split()[1]) for l in open('/proc/self/status') if l.startswith('VmHWM')][0] / 1024)\n"
     ) % (str(ROOT), str(root), str(root / "mano"), subjects)
@@ -155,8 +154,7 @@ def main() -> None:
 
     out = tempfile.mkdtemp()
     t0 = time.perf_counter()
-    prepare_grab(root, root / "mano", os.path.join(out, "grab.zarr"), workers=args.workers,
-                 log=lambda *a: None)
+    prepare_grab(root, root / "mano", os.path.join(out, "grab.zarr"), workers=args.workers)
     total = time.perf_counter() - t0
     print(f"prepare ({args.workers} dask workers): {total:.1f} s, {frames / total:,.0f} source frames/s, "
           f"{total / floor_s:.2f}x the read floor (target <= 1.25x; >= 3,000 frames/s on 2 cores)")

@@ -18,6 +18,7 @@ from .errors import InputError
 from .geometry import rodrigues
 from .grab import GrabRoot, find_grab_root, load_hand_template, load_mesh, read_grab_sequence
 from .mano import ManoLayer, load_mano
+from .progress import logger
 from .source_plan import SourcePlan, check_split_coverage, object_index
 from .splits import grab_split_of
 
@@ -73,7 +74,7 @@ def process_grab_file(task: dict) -> list[HandFrames]:
     return out
 
 
-def grab_plan(root: str | os.PathLike, mano: str | os.PathLike, params, log=print) -> SourcePlan:
+def grab_plan(root: str | os.PathLike, mano: str | os.PathLike, params) -> SourcePlan:
     """The plan of a GRAB root: its sequence files (``params.subjects`` only, when given) in a
     split by object, the contact meshes, the MANO models of ``params.hand_list()``.
 
@@ -81,7 +82,7 @@ def grab_plan(root: str | os.PathLike, mano: str | os.PathLike, params, log=prin
     file that keeps none, an object without a contact mesh: one-line :class:`InputError`.
     """
     groot = find_grab_root(root)
-    log(f"GRAB root: {groot.root} (given as {groot.found_as})")
+    logger.info(f"GRAB root: {groot.root} (given as {groot.found_as})")
     files = groot.sequences(list(params.subjects) or None)
     if not files:
         raise InputError(groot.grab_dir, None, "no sequence files (grab/s*/<obj>_<intent>*.npz)")
@@ -97,7 +98,7 @@ def grab_plan(root: str | os.PathLike, mano: str | os.PathLike, params, log=prin
         items.append({"file": str(f), "root": str(groot.root), "mano": os.fspath(mano), "split": split,
                       "object": obj, "label": str(f)})
         first_file.setdefault(obj, f)
-    check_split_coverage(params.splits, {f.name.split("_", 1)[0] for f in files}, "object", log)
+    check_split_coverage(params.splits, {f.name.split("_", 1)[0] for f in files}, "object")
     if not items:
         raise InputError(params.splits and "--split-file" or groot.grab_dir, None, "no sequence belongs to any split")
 

@@ -20,6 +20,7 @@ from .clean_view import HandFrames, hand_frames, root_joint_frames
 from .errors import InputError
 from .ho3d import find_ho3d_root, ho3d_to_store_pose, load_ycb_model, read_frame_list, read_ho3d_sequence, read_meta
 from .mano import ManoLayer, load_mano
+from .progress import logger
 from .source_plan import SourcePlan, check_split_coverage, object_index
 
 
@@ -112,7 +113,7 @@ HO3D_EVALUATION_ATTRS = {
 
 
 def ho3d_plan(root: str | os.PathLike, mano: str | os.PathLike, models: str | os.PathLike, params,
-              fps: float = 30.0, log=print) -> SourcePlan:
+              fps: float = 30.0) -> SourcePlan:
     """The plan of an HO3D root: the sequences listed in ``train.txt`` (annotated frames) in a
     split by name (:func:`ho3d_split_of`), their YCB models from ``models``, the right MANO model.
 
@@ -131,9 +132,9 @@ def ho3d_plan(root: str | os.PathLike, mano: str | os.PathLike, models: str | os
         raise InputError("--split-file", "evaluation", "the name is reserved for HO3D's evaluation set, which has no "
                          "hand ground truth (prepare it with --include-evaluation); name the GT splits otherwise")
     hroot = find_ho3d_root(root)
-    log(f"HO3D root: {hroot}")
+    logger.info(f"HO3D root: {hroot}")
     lists = read_frame_list(hroot, "train")
-    check_split_coverage(params.splits, lists, "sequence", log)
+    check_split_coverage(params.splits, lists, "sequence")
     model = load_mano(mano, "right")
     items, excluded = [], []
     for seq in sorted(lists):
@@ -153,7 +154,7 @@ def ho3d_plan(root: str | os.PathLike, mano: str | os.PathLike, models: str | os
     if params.include_evaluation:
         ev = read_frame_list(hroot, "evaluation")
         if not ev:
-            log(f"warning: {hroot / 'evaluation.txt'} lists no frames; the evaluation split will be empty")
+            logger.warning(f"warning: {hroot / 'evaluation.txt'} lists no frames; the evaluation split will be empty")
         for seq in sorted(ev):
             first = hroot / "evaluation" / seq / "meta" / f"{ev[seq][0]:04d}.pkl"
             obj = read_meta(first).get("objName")

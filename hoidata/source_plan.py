@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 
 from .errors import InputError
+from .progress import logger
 
 
 #: Root groups of a store besides the splits (hoidata/store.py): a split of that name would be
@@ -87,7 +88,7 @@ def check_splits(data: dict, source: str | os.PathLike = "splits", what: str = "
             owner[x] = name
 
 
-def check_split_coverage(splits: dict[str, list[str]], found, what: str = "object", log=print) -> None:
+def check_split_coverage(splits: dict[str, list[str]], found, what: str = "object") -> None:
     """``--split-file`` against the names the source holds: a split none of whose names is there
     would be empty, a one-line :class:`InputError`; names that are not there are one warning
     line per split (a split file shared by several roots or ``--subjects`` may list more)."""
@@ -99,8 +100,8 @@ def check_split_coverage(splits: dict[str, list[str]], found, what: str = "objec
             raise InputError("--split-file", split, f"names no {what} of this source ({', '.join(unknown[:6])}"
                                                 f"{', ...' if len(unknown) > 6 else ''}); {what}s here: {have}")
         if unknown:
-            log(f"warning: --split-file: split {split!r}: {len(unknown)} {what}(s) not in this source, ignored: "
-                f"{', '.join(unknown[:6])}{', ...' if len(unknown) > 6 else ''}")
+            logger.warning(f"warning: --split-file: split {split!r}: {len(unknown)} {what}(s) not in this source, "
+                           f"ignored: {', '.join(unknown[:6])}{', ...' if len(unknown) > 6 else ''}")
 
 
 @dataclass

@@ -40,7 +40,7 @@ from hoidata.errors import HoiError, StoreError
 from hoidata.features import ANCHORS
 from hoidata.mano import joints_from_verts
 from hoidata.torchdata import ChunkAwareSampler
-from hoidata.progress import progress_bar, set_progress
+from hoidata.progress import log_lines, logger, progress_bar, set_progress
 
 from .checkpoint import load_checkpoint
 from .model import run_model
@@ -194,8 +194,7 @@ def stop_after(steps: int) -> Iterator[None]:
         _STOP_AFTER = old
 
 
-def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False,
-          log=print) -> dict:
+def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) -> dict:
     """Run (or resume) a training run; returns the last logged metrics.
 
     ``cfg.out`` must be new, empty or a previous hoi run (:func:`hoidata.outputs.check_run_out`);
@@ -224,7 +223,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False,
     resume_state = None
     if resume and not last.exists():
         # killed before its first checkpoint: nothing to continue, so start at step 0
-        log(f"{last}: no checkpoint yet; starting the run from step 0")
+        logger.info(f"{last}: no checkpoint yet; starting the run from step 0")
         resume = False
     if resume:
         resume_state = load_checkpoint(last)
@@ -272,7 +271,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False,
         torch.set_rng_state(resume_state["rng_torch"])
         if rank == 0:
             _truncate_log(out / "log.jsonl", step)  # first: a damaged log is refused before "resuming"
-            log(f"resuming {out} at step {step} (epoch {epoch}, batch {batch_in_epoch})")
+            logger.info(f"resuming {out} at step {step} (epoch {epoch}, batch {batch_in_epoch})")
     net = model
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
@@ -288,7 +287,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False,
         if replacing:  # --overwrite: the previous run's files go only now that this run is set up
             kept = clear_run(out)
             if kept:
-                log(f"{out}: replaced the previous run; kept files hoi train did not write: {', '.join(kept)}")
+                logger.info(f"{out}: replaced the previous run; kept files hoi train did not write: {', '.join(kept)}")
         write_run_config(out, json.dumps(st.json_safe(run_info), indent=2, sort_keys=True))
 
     def checkpoint(path: Path, extra: dict | None = None) -> None:
@@ -511,8 +510,8 @@ def main(argv: list[str] | None = None) -> None:
     try:
         cfg = config_from_args(args)
         set_progress(False if args.quiet else None)
-        res = train(cfg, resume=args.resume, overwrite=args.overwrite,
-                    log=lambda m: print(m, file=sys.stderr, flush=True))
+        with log_lines("stderr"):
+            res = train(cfg, resume=args.resume, overwrite=args.overwrite)
     except HoiError as err:
         if args.debug:
             raise

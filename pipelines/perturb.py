@@ -26,7 +26,7 @@ from hoidata.perturb import Sigmas, perturb_params
 from hoidata.views import features_for_frames, hands_from_params
 
 from .ledger import Ledger, remove_partial_writes
-from hoidata.progress import progress_bar
+from hoidata.progress import logger, progress_bar
 from .runner import dask_client, run_in_order
 
 VIEW_SPECS = ("hand/verts", "hand/joints", "features/closest_offset", "features/closest_index")
@@ -88,8 +88,7 @@ def perturb_block(task: dict) -> int:
 def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: str | None = None, seed: int = 0,
                   splits: list[str] | None = None, mano: str | os.PathLike | None = None,
                   workers: int | None = None, scheduler: str | None = None, resume: bool = False,
-                  overwrite: bool = False, block_chunks: int = 4,
-                  log=print) -> dict:
+                  overwrite: bool = False, block_chunks: int = 4) -> dict:
     """Write ``<split>/perturbed/<name>`` for each split; returns a summary.
 
     ``block_chunks`` chunks of frames per task.
@@ -127,7 +126,7 @@ def perturb_store(path: str | os.PathLike, *, mode: str, sigmas: Sigmas, name: s
                              "use the same options or --overwrite")
         ledger.remove()  # temp files of a killed ledger write, if any
         remove_partial_writes(p)
-        log(f"{p}: view {view!r} already complete; nothing to do")
+        logger.info(f"{p}: view {view!r} already complete; nothing to do")
         return {"store": p, "view": view, "splits": {s: int(group[s]["hand/verts"].shape[0]) for s in splits},
                 "sigmas": asdict(sigmas), "seed": seed, "frames_written": 0}
     # temp files of writes a killed run did not finish (its views' chunks, or the groups'

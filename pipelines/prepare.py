@@ -32,7 +32,7 @@ from hoidata.grab_plan import grab_plan
 from hoidata.ho3d_plan import ho3d_plan
 from hoidata.nearest import delaunay_graph
 from hoidata.objects import build_object_table
-from hoidata.progress import progress_bar
+from hoidata.progress import logger, progress_bar
 # the --split-file checks are the command's (cli, tests) as much as the plans'
 from hoidata.source_plan import SourcePlan, check_split_coverage, check_splits, load_splits  # noqa: F401
 from hoidata import store as st
@@ -140,20 +140,19 @@ def _fresh_store(out: str, attributes: dict):
 
 def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os.PathLike, *,
                  params: PrepareParams | None = None, workers: int | None = None, scheduler: str | None = None,
-                 resume: bool = False, overwrite: bool = False,
-                 log=print) -> dict:
+                 resume: bool = False, overwrite: bool = False) -> dict:
     """Convert a GRAB root into a store at ``out``; returns a summary dict."""
     params = params or PrepareParams()
     check_store_out(out)  # a refused --out fails before any input is read (run_prepare checks again)
-    plan = grab_plan(root, mano, params, log)
+    plan = grab_plan(root, mano, params)
     return run_prepare(plan, out, params=params, workers=workers, scheduler=scheduler, resume=resume,
-                       overwrite=overwrite, log=log)
+                       overwrite=overwrite)
 
 
 def prepare_ho3d(root: str | os.PathLike, mano: str | os.PathLike, models: str | os.PathLike,
                  out: str | os.PathLike, *, params: PrepareParams | None = None, fps: float = 30.0,
                  workers: int | None = None, scheduler: str | None = None, resume: bool = False,
-                 overwrite: bool = False, log=print) -> dict:
+                 overwrite: bool = False) -> dict:
     """Convert an HO3D (v2/v3) root into a store at ``out`` with the same stages as GRAB.
 
     Frames listed in ``train.txt`` and annotated; MANO with the full 45-D pose and the
@@ -168,9 +167,9 @@ def prepare_ho3d(root: str | os.PathLike, mano: str | os.PathLike, models: str |
     """
     params = params or PrepareParams(step=1, hands="right")
     check_store_out(out)  # a refused --out fails before any input is read (run_prepare checks again)
-    plan = ho3d_plan(root, mano, models, params, fps=fps, log=log)
+    plan = ho3d_plan(root, mano, models, params, fps=fps)
     return run_prepare(plan, out, params=params, workers=workers, scheduler=scheduler, resume=resume,
-                       overwrite=overwrite, log=log)
+                       overwrite=overwrite)
 
 
 def _run_task(task_fn: Callable[[dict], list[HandFrames]], task: dict) -> list[HandFrames]:
@@ -192,8 +191,7 @@ def _warm_worker(_: int) -> bool:
 
 
 def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PrepareParams, workers: int | None = None,
-                scheduler: str | None = None, resume: bool = False, overwrite: bool = False,
-                log=print) -> dict:
+                scheduler: str | None = None, resume: bool = False, overwrite: bool = False) -> dict:
     """The source-independent part of every ``hoi prepare``: store, ledger, dask tasks, writes."""
     out = os.fspath(out)
     t0 = time.perf_counter()
@@ -224,7 +222,7 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
                 st.consolidate(out)
             remove_partial_writes(out)  # killed while writing metadata: zarr's temp files
             ledger.remove()  # and the temp files of its killed ledger writes, if any
-            log(f"{out}: already complete; nothing to do")
+            logger.info(f"{out}: already complete; nothing to do")
             return {"store": out, "already_complete": True}
         if not resume:
             raise StoreError(f"{out}: an incomplete store exists (an interrupted run?); "
@@ -290,7 +288,7 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
         else:
             group = zarr.open_group(out, mode="r+")
             remove_partial_writes(out)
-            log(f"resuming {out}: {ledger.done} of {len(plan.items)} items done before")
+            logger.info(f"resuming {out}: {ledger.done} of {len(plan.items)} items done before")
 
         objects = group["objects"]
         names = list(objects["names"][:])
@@ -343,7 +341,7 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
                 recs, needs = [], {}
                 if isinstance(result, BaseException):
                     recs.append({"file": tasks[i]["label"], "error": str(result)})
-                    log(f"skipped: {result}")
+                    logger.warning(f"skipped: {result}")
                 else:
                     split = tasks[i]["split"]
                     for hf in result:
@@ -377,7 +375,7 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
                 group[split][name].attrs.update(st.json_safe(a))
         fps = sorted({r["meta"]["source_fps"] for recs in records.values() for r in recs})
         if len(fps) > 1:
-            log(f"warning: source frame rates differ ({fps}); root attr fps is that of the first")
+            logger.warning(f"warning: source frame rates differ ({fps}); root attr fps is that of the first")
         skipped = [{"file": r["file"], "error": r["error"]} for r in ledger.records if "error" in r]
         st.set_hoi_attrs(group, fps=(fps[0] / params.step) if fps else None, skipped=skipped,
                          excluded=excluded, complete=True, writing=False)

@@ -29,7 +29,7 @@ from hoidata import open_store
 from hoidata import store as st
 from hoidata.errors import HoiError, InputError
 from hoidata.perturb import Sigmas
-from hoidata.progress import progress_bar, progress_enabled
+from hoidata.progress import logger, progress_bar, progress_enabled
 
 from .baseline import run_baseline
 from .evaluate import evaluate_store, format_table
@@ -140,7 +140,7 @@ def _scratch_size(fs, root: str, split: str, copied: int, views_per_task: int) -
     return int(copied + views_per_task * per_view * VIEW_SIZE_FACTOR) + SCRATCH_SLACK_BYTES
 
 
-def _scratch_dir(path: str, need: int, log) -> str:
+def _scratch_dir(path: str, need: int) -> str:
     """A new temp folder with ``need`` bytes free: in the system temp folder (``TMPDIR``), else
     beside a local store; a one-line :class:`HoiError` when neither has the room."""
     tried = []
@@ -154,8 +154,8 @@ def _scratch_dir(path: str, need: int, log) -> str:
             continue
         if free >= need:
             if tried:
-                log(f"The system temp folder {tried[0][0]} has {tried[0][1] / 1e6:,.0f} MB free, less than the "
-                    f"{need / 1e6:,.0f} MB the scratch store needs; it goes beside the store, in {where}.")
+                logger.info(f"The system temp folder {tried[0][0]} has {tried[0][1] / 1e6:,.0f} MB free, less than the "
+                            f"{need / 1e6:,.0f} MB the scratch store needs; it goes beside the store, in {where}.")
             return tempfile.mkdtemp(prefix="hoi-report-", dir=where)
         tried.append((where, free))
     room = "; ".join(f"{w} has {f / 1e6:,.0f} MB free" for w, f in tried)
@@ -164,7 +164,7 @@ def _scratch_dir(path: str, need: int, log) -> str:
                    "--keep-views to write the views into the store itself")
 
 
-def make_scratch_store(path: str, split: str, views_per_task: int = 1, log=print) -> tuple[str, str]:
+def make_scratch_store(path: str, split: str, views_per_task: int = 1) -> tuple[str, str]:
     """A local scratch copy of the store at ``path`` (a local path or an fsspec URL) for one split.
 
     It holds the root ``zarr.json`` (the ``hoi`` attrs), ``objects/`` and ``<split>/`` without
@@ -178,10 +178,10 @@ def make_scratch_store(path: str, split: str, views_per_task: int = 1, log=print
     files.update(_files(fs, root, "objects"))
     files.update(_files(fs, root, split, skip=st.VIEW_KINDS))
     need = _scratch_size(fs, root, split, sum(files.values()), views_per_task)
-    tmp = _scratch_dir(path, need, log)
+    tmp = _scratch_dir(path, need)
     try:
-        log(f"Copying the {split} split's clean arrays ({sum(files.values()) / 1e6:,.1f} MB) into a scratch store in "
-            f"{tmp}; the report's views go there, not into {path}, and are removed at the end.")
+        logger.info(f"Copying the {split} split's clean arrays ({sum(files.values()) / 1e6:,.1f} MB) into a scratch "
+                    f"store in {tmp}; the report's views go there, not into {path}, and are removed at the end.")
         work = os.path.join(tmp, os.path.basename(root) or "store.zarr")
         _copy(fs, root, sorted(files), work)
         st.consolidate(work)
@@ -225,15 +225,15 @@ def _steps(tasks: list, table: int, checkpoints: list) -> int:
 
 def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | None = None, split: str = "test",
            seed: int = 0, frames_sample: int | None = None, post_opt_iterations: int = 200,
-           smoke: bool = False, keep_views: bool = False, log=print) -> dict:
+           smoke: bool = False, keep_views: bool = False) -> dict:
     """Build one of the paper's tables on ``split`` of the store at ``path``.
 
     Returns ``{"table", "store", "split", "views_kept", "tasks": [{title, labels, result}], "text"}``;
     ``result`` is :func:`pipelines.evaluate.evaluate_store`'s (metrics in mm, cm^3 and %) and
     ``labels`` maps each view to its row. ``keep_views`` writes the views into the store (else
-    they live in a scratch store that is removed, and the store is only read). ``log`` gets one
-    sentence per stage; a bar over all stages follows :func:`hoidata.progress.set_progress` (the
-    stages draw none of their own).
+    they live in a scratch store that is removed, and the store is only read). One sentence per
+    stage goes to :data:`hoidata.progress.logger` (INFO); a bar over all stages follows
+    :func:`hoidata.progress.set_progress` (the stages draw none of their own).
     """
     p = os.fspath(path)
     checkpoints = [os.fspath(c) for c in (checkpoints or [])]
@@ -253,36 +253,36 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
     kept: list[str] = []
     try:
         if not keep_views:
-            tmp, work = make_scratch_store(p, split, per_task, log)
+            tmp, work = make_scratch_store(p, split, per_task)
         with progress_bar(f"hoi report, table {table}", _steps(tasks, table, checkpoints), unit="steps") as advance, \
                 progress_enabled(False):
             for title, mode, sig, name in tasks:
                 view = f"perturbed/{name}"
                 noise = f"{_noise_words(sig)}, seed {seed}"
                 if keep_views and _matching_perturbed(g, split, view, mode, sig, seed):
-                    log(f"{title}: reusing the store's {view} (the {split} split with {noise}).")
+                    logger.info(f"{title}: reusing the store's {view} (the {split} split with {noise}).")
                 elif not keep_views and _matching_perturbed(g, split, view, mode, sig, seed):
-                    log(f"{title}: copying the store's {view} (the {split} split with {noise}) into the scratch "
-                        "store.")
+                    logger.info(f"{title}: copying the store's {view} (the {split} split with {noise}) into the "
+                                "scratch store.")
                     _copy_view(p, work, split, view)
                 else:
-                    log(f"{title}: perturbing the {split} split ({noise}).")
+                    logger.info(f"{title}: perturbing the {split} split ({noise}).")
                     perturb_store(work, mode=mode, sigmas=sig, name=name, seed=seed, splits=[split], workers=0,
-                                  overwrite=True, log=lambda *a, **k: None)
+                                  overwrite=True)
                 advance()
                 views, labels = [view], {view: "Perturbation"}
                 if table == 1:
                     for suffix, method, kw, label in BASELINES:
                         bname = f"{name}-{suffix}"
-                        log(f"{title}: {BASELINE_WORDS[suffix]}.")
+                        logger.info(f"{title}: {BASELINE_WORDS[suffix]}.")
                         run_baseline(work, view=view, method=method, name=bname, splits=[split], overwrite=True, **kw)
                         views.append(f"predictions/{bname}")
                         labels[f"predictions/{bname}"] = label
                         advance()
                 for k, ck in enumerate(checkpoints):
                     rname = f"{name}-ckpt{k}"
-                    log(f"{title}: refining with {ck} (post-optimisation {post_opt_iterations} iterations per "
-                        "clip).")
+                    logger.info(f"{title}: refining with {ck} (post-optimisation {post_opt_iterations} iterations per "
+                                "clip).")
                     refine_store(work, checkpoint=ck, view=view, split=split, name=rname, overwrite=True,
                                  postopt=PostOptConfig(iterations=post_opt_iterations))
                     lab = labels_of[ck]
@@ -295,8 +295,8 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
                 frames = st.split_frames(st.open_group(work)[split])
                 sample = (f" (IV, C-IoU and PD on a seeded sample of {frames_sample} frames)"
                           if frames_sample is not None and frames_sample < frames else "")
-                log(f"{title}: evaluating {len(views)} view{'s' if len(views) != 1 else ''} on {frames} "
-                    f"frames{sample}.")
+                logger.info(f"{title}: evaluating {len(views)} view{'s' if len(views) != 1 else ''} on {frames} "
+                            f"frames{sample}.")
                 res = evaluate_store(work, split=split, views=views, frames_sample=frames_sample, seed=seed,
                                      workers=0)
                 res["store"] = p

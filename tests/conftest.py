@@ -37,7 +37,7 @@ def store(grab_root, mano_dir, tmp_path_factory) -> Path:
     from pipelines.prepare import prepare_grab
 
     out = tmp_path_factory.mktemp("store") / "grab.zarr"
-    prepare_grab(grab_root, mano_dir, out, workers=0, log=lambda *a: None)
+    prepare_grab(grab_root, mano_dir, out, workers=0)
     return out
 
 
@@ -68,12 +68,11 @@ def ho3d_root(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def ho3d_eval_store(ho3d_root, tmp_path_factory) -> Path:
     """``prepare ho3d --include-evaluation`` of :func:`ho3d_root` (in-process); treat as read-only."""
-    from helpers import quiet
     from pipelines.prepare import PrepareParams, prepare_ho3d
 
     out = tmp_path_factory.mktemp("ho3d-eval") / "ho3d-eval.zarr"
     prepare_ho3d(ho3d_root, ho3d_root / "mano", ho3d_root / "models", out,
-                 params=PrepareParams(step=1, hands="right", include_evaluation=True), workers=0, log=quiet)
+                 params=PrepareParams(step=1, hands="right", include_evaluation=True), workers=0)
     return out
 
 

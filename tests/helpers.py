@@ -22,10 +22,6 @@ def tree_digest(path: Path) -> dict[str, str]:
     return out
 
 
-def quiet(*_a, **_k):
-    return None
-
-
 def make_smplx_layers():
     """Independent MANO: smplx built from the generator's arrays (not from our loader)."""
     import smplx

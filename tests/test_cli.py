@@ -134,7 +134,7 @@ def recorded(monkeypatch):
     """The pipelines of perturb, features, baseline, export, show (PNG), refine and prepare
     replaced by recorders: ``recorded[cmd]`` lists the keyword arguments of each call, plus
     ``progress``: the :func:`hoidata.progress.set_progress` setting the call ran under. The
-    prepare recorders call ``log("logged")`` (the line a command prints on stderr)."""
+    prepare recorders log "logged" (the line a command prints on stderr)."""
     from hoidata import progress
     import pipelines.baseline
     import pipelines.export
@@ -150,8 +150,8 @@ def recorded(monkeypatch):
     def record(name, result):
         def fake(*args, **kwargs):
             calls[name].append({**kwargs, "progress": progress._enabled})
-            if "log" in kwargs:
-                kwargs["log"]("logged")
+            if name.startswith("prepare"):
+                progress.logger.info("logged")
             return result
         return fake
 

@@ -277,11 +277,11 @@ def test_tiny_run_writes_its_files_and_resumes(tstore, tmp_path):
 def test_resume_mid_run_equals_uninterrupted(tstore, tmp_path):
     base = dict(store=str(tstore), view="perturbed/balanced", preset="tiny", steps=6, batch_size=4,
                 val_every=100, log_every=1)
-    train(TrainConfig(out=str(tmp_path / "a"), **base), log=lambda *_: None)
+    train(TrainConfig(out=str(tmp_path / "a"), **base))
     with stop_after(4):
-        train(TrainConfig(out=str(tmp_path / "b"), **base), log=lambda *_: None)
+        train(TrainConfig(out=str(tmp_path / "b"), **base))
     assert load_checkpoint(tmp_path / "b" / "last.pt")["step"] == 4
-    train(TrainConfig(out=str(tmp_path / "b"), **base), resume=True, log=lambda *_: None)
+    train(TrainConfig(out=str(tmp_path / "b"), **base), resume=True)
     a, b = load_checkpoint(tmp_path / "a" / "last.pt"), load_checkpoint(tmp_path / "b" / "last.pt")
     assert a["step"] == b["step"] == 6
     for k in a["model"]:

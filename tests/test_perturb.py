@@ -19,10 +19,6 @@ from pipelines.perturb import perturb_store
 from helpers import raw_sequence, smplx_forward, tree_digest
 
 
-def quiet(*_a, **_k):
-    return None
-
-
 @pytest.fixture(scope="module")
 def pstore(store, tmp_path_factory):
     """A copy of the session store with a balanced view and a translation view."""

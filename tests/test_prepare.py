@@ -23,7 +23,7 @@ from hoidata.validate import validate_store
 from pipelines.ledger import inject_failure
 from pipelines.prepare import prepare_grab
 
-from helpers import LEFT_LABELS, RIGHT_LABELS, WRIST, quiet, raw_sequence, smplx_forward, tree_digest
+from helpers import LEFT_LABELS, RIGHT_LABELS, WRIST, raw_sequence, smplx_forward, tree_digest
 
 
 
@@ -185,14 +185,14 @@ def test_windows_inside_clips_and_clips_in_sequences(store):
 def test_resume_after_a_crash_gives_the_same_bytes(store, grab_root, mano_dir, tmp_path):
     out = tmp_path / "crashed.zarr"
     with inject_failure(after=5), pytest.raises(RuntimeError, match="injected"):
-        prepare_grab(grab_root, mano_dir, out, workers=0, log=quiet)
+        prepare_grab(grab_root, mano_dir, out, workers=0)
     with pytest.raises(StoreError, match="hoi.complete|incomplete"):
         from hoidata.store import open_group
 
         open_group(out)
     with pytest.raises(StoreError, match="--resume"):
-        prepare_grab(grab_root, mano_dir, out, workers=0, log=quiet)
-    prepare_grab(grab_root, mano_dir, out, workers=0, resume=True, log=quiet)
+        prepare_grab(grab_root, mano_dir, out, workers=0)
+    prepare_grab(grab_root, mano_dir, out, workers=0, resume=True)
     a, b = tree_digest(store), tree_digest(out)
     assert a.keys() == b.keys()
     assert [k for k in a if a[k] != b[k]] == []
@@ -201,13 +201,13 @@ def test_resume_after_a_crash_gives_the_same_bytes(store, grab_root, mano_dir, t
 def test_complete_store_is_not_overwritten_silently(store, grab_root, mano_dir):
     before = tree_digest(store)
     with pytest.raises(StoreError, match="--overwrite"):
-        prepare_grab(grab_root, mano_dir, store, workers=0, log=quiet)
+        prepare_grab(grab_root, mano_dir, store, workers=0)
     assert tree_digest(store) == before
 
 
 def test_two_local_workers_give_the_same_store(store, grab_root, mano_dir, tmp_path):
     out = tmp_path / "two.zarr"
-    prepare_grab(grab_root, mano_dir, out, workers=2, log=quiet)
+    prepare_grab(grab_root, mano_dir, out, workers=2)
     assert tree_digest(out) == tree_digest(store)
 
 

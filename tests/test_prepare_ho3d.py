@@ -16,8 +16,7 @@ from scipy.spatial.transform import Rotation
 from cli import cli
 from hoidata.errors import StoreError
 from hoidata.validate import validate_store
-from helpers import (HO3D_EVAL_UNLISTED, ho3d_meta, nearest_distance, obj_vertices, quiet, rodrigues,
-                     tree_digest)
+from helpers import (HO3D_EVAL_UNLISTED, ho3d_meta, nearest_distance, obj_vertices, rodrigues, tree_digest)
 
 
 @pytest.fixture(scope="module")
@@ -300,8 +299,8 @@ def test_evaluation_resumes_on_two_workers_to_the_same_bytes(ho3d_root, ho3d_eva
     params = PrepareParams(step=1, hands="right", include_evaluation=True)
     args = (ho3d_root, ho3d_root / "mano", ho3d_root / "models", out)
     with inject_failure(after=3), pytest.raises(RuntimeError, match="injected"):  # the 3 train sequences done
-        prepare_ho3d(*args, params=params, workers=0, log=quiet)
+        prepare_ho3d(*args, params=params, workers=0)
     with pytest.raises(StoreError, match="started with other parameters"):
-        prepare_ho3d(*args, params=PrepareParams(step=1, hands="right"), workers=0, resume=True, log=quiet)
-    prepare_ho3d(*args, params=params, workers=2, resume=True, log=quiet)
+        prepare_ho3d(*args, params=PrepareParams(step=1, hands="right"), workers=0, resume=True)
+    prepare_ho3d(*args, params=params, workers=2, resume=True)
     assert tree_digest(out) == tree_digest(ho3d_eval_store)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import shutil
 import tempfile
@@ -62,10 +63,9 @@ def user(store, tmp_path_factory):
     trained on it. Read-only: tests copy it before anything writes."""
     d = tmp_path_factory.mktemp("report")
     out = copy(store, d / "user.zarr")
-    perturb_store(out, mode="balanced", sigmas=mode_sigmas("balanced"), splits=["train", "val"], seed=0, workers=0,
-                  log=lambda *a: None)
+    perturb_store(out, mode="balanced", sigmas=mode_sigmas("balanced"), splits=["train", "val"], seed=0, workers=0)
     train(TrainConfig(store=str(out), out=str(d / "run"), preset="tiny", steps=2, batch_size=4, val_every=100,
-                      val_windows=4, device="cpu"), log=lambda *a: None)
+                      val_windows=4, device="cpu"))
     return out, str(d / "run" / "best.pt")
 
 
@@ -74,7 +74,7 @@ def kept(user, tmp_path_factory):
     """A copy of the user's store after ``report(keep_views=True)`` (table 3, one checkpoint)."""
     src, ck = user
     k = copy(src, tmp_path_factory.mktemp("kept") / "kept.zarr")
-    res = report(k, checkpoints=[ck], keep_views=True, log=lambda *a: None, **FAST)
+    res = report(k, checkpoints=[ck], keep_views=True, **FAST)
     return k, res
 
 
@@ -102,12 +102,13 @@ def test_keep_views_writes_the_views_into_the_store(kept):
                                             f"split of {k}; hoi inspect lists them.")
 
 
-def test_default_report_leaves_the_store_as_it_was_with_the_same_numbers(user, kept, tmp_path, sys_tmp):
+def test_default_report_leaves_the_store_as_it_was_with_the_same_numbers(user, kept, tmp_path, sys_tmp, caplog):
     src, ck = user
     a = copy(src, tmp_path / "a.zarr")
     before = hashes(a)
-    logs = []
-    res = report(a, checkpoints=[ck], log=logs.append, **FAST)
+    caplog.set_level(logging.INFO, logger="hoi")
+    res = report(a, checkpoints=[ck], **FAST)
+    logs = caplog.messages
     assert hashes(a) == before
     assert os.listdir(sys_tmp) == []
     assert [t["result"]["views"] for t in res["tasks"]] == [t["result"]["views"] for t in kept[1]["tasks"]]
@@ -128,25 +129,27 @@ def test_default_report_leaves_the_store_as_it_was_with_the_same_numbers(user, k
                          "(--keep-views keeps them in the store).")
 
 
-def test_a_rerun_reuses_the_stores_perturbed_view(kept, tmp_path, sys_tmp):
+def test_a_rerun_reuses_the_stores_perturbed_view(kept, tmp_path, sys_tmp, caplog):
     k, res = kept
     want = res["tasks"][0]["result"]["views"][TASK]
     before = hashes(k)
-    logs = []
-    again = report(k, log=logs.append, **FAST)  # default: copied into the scratch store
+    caplog.set_level(logging.INFO, logger="hoi")
+    again = report(k, **FAST)  # default: copied into the scratch store
+    logs = caplog.messages
     assert hashes(k) == before and os.listdir(sys_tmp) == []
     assert any("copying the store's perturbed/b-0.01-0.3" in m for m in logs)
     assert not any("perturbing" in m for m in logs)
     assert again["tasks"][0]["result"]["views"] == {TASK: want}
     k2 = copy(k, tmp_path / "k2.zarr")
     before = hashes(k2)
-    logs = []
-    again = report(k2, keep_views=True, log=logs.append, **FAST)  # in place: reused, nothing rewritten
+    caplog.clear()
+    again = report(k2, keep_views=True, **FAST)  # in place: reused, nothing rewritten
+    logs = caplog.messages
     assert any("reusing the store's perturbed/b-0.01-0.3" in m for m in logs)
     assert hashes(k2) == before and again["tasks"][0]["result"]["views"] == {TASK: want}
 
 
-def test_a_failure_midway_removes_the_scratch_store(user, tmp_path, sys_tmp, monkeypatch):
+def test_a_failure_midway_removes_the_scratch_store(user, tmp_path, sys_tmp, monkeypatch, caplog):
     src, ck = user
     a = copy(src, tmp_path / "a.zarr")
     before = hashes(a)
@@ -155,9 +158,10 @@ def test_a_failure_midway_removes_the_scratch_store(user, tmp_path, sys_tmp, mon
     other["train_config"]["anchor"] = "object-center"
     bad = tmp_path / "other-anchor.pt"
     torch.save(other, bad)
-    logs = []
+    caplog.set_level(logging.INFO, logger="hoi")
     with pytest.raises(StoreError, match="features/object_center_offset") as err:
-        report(a, checkpoints=[str(bad)], log=logs.append, **FAST)
+        report(a, checkpoints=[str(bad)], **FAST)
+    logs = caplog.messages
     assert str(err.value).startswith(f"{a} (the report's scratch copy): view 'perturbed/b-0.01-0.3': has no ")
     assert str(sys_tmp) not in str(err.value)
     assert any("perturbing" in m for m in logs) and any("refining" in m for m in logs)
@@ -173,14 +177,14 @@ def test_a_failure_midway_removes_the_scratch_store(user, tmp_path, sys_tmp, mon
 
     monkeypatch.setattr(R, "evaluate_store", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        report(a, log=lambda *a: None, **FAST)
+        report(a, **FAST)
     assert seen == [True, True]
     assert os.listdir(sys_tmp) == [] and hashes(a) == before
 
 
 def test_the_scratch_store_holds_one_split_and_no_views(kept, tmp_path, sys_tmp):
     k, _ = kept
-    tmp, work = make_scratch_store(str(k), "test", log=lambda *a: None)
+    tmp, work = make_scratch_store(str(k), "test")
     try:
         assert os.path.dirname(tmp) == str(sys_tmp) and os.path.basename(tmp).startswith("hoi-report-")
         s = open_store(work)
@@ -199,7 +203,7 @@ def test_the_scratch_store_holds_one_split_and_no_views(kept, tmp_path, sys_tmp)
         shutil.rmtree(tmp)
 
 
-def test_no_room_in_the_temp_folder(kept, tmp_path, sys_tmp, monkeypatch):
+def test_no_room_in_the_temp_folder(kept, tmp_path, sys_tmp, monkeypatch, caplog):
     k, _ = kept
     real = shutil.disk_usage
     beside = os.path.dirname(os.path.abspath(k))
@@ -210,8 +214,9 @@ def test_no_room_in_the_temp_folder(kept, tmp_path, sys_tmp, monkeypatch):
         return u._replace(free=free)
 
     monkeypatch.setattr(R.shutil, "disk_usage", usage)
-    logs = []
-    tmp, work = make_scratch_store(str(k), "test", log=logs.append)
+    caplog.set_level(logging.INFO, logger="hoi")
+    tmp, work = make_scratch_store(str(k), "test")
+    logs = caplog.messages
     try:
         assert os.path.dirname(tmp) == beside and open_store(work).splits == ["test"]
         assert logs[0].startswith(f"The system temp folder {sys_tmp} has 0 MB free")
@@ -220,11 +225,11 @@ def test_no_room_in_the_temp_folder(kept, tmp_path, sys_tmp, monkeypatch):
     monkeypatch.setattr(R.shutil, "disk_usage", lambda p: usage(p, room=1000))
     listed = sorted(os.listdir(beside))
     with pytest.raises(HoiError, match="TMPDIR.*--keep-views"):
-        make_scratch_store(str(k), "test", log=lambda *a: None)
+        make_scratch_store(str(k), "test")
     assert sorted(os.listdir(beside)) == listed and os.listdir(sys_tmp) == []
 
 
-def test_a_remote_store_is_read_and_the_scratch_store_is_local(kept, sys_tmp):
+def test_a_remote_store_is_read_and_the_scratch_store_is_local(kept, sys_tmp, caplog):
     import fsspec
 
     k, res = kept
@@ -233,8 +238,9 @@ def test_a_remote_store_is_read_and_the_scratch_store_is_local(kept, sys_tmp):
     fs.put(str(k), root, recursive=True)
     try:
         before = {p: fs.cat_file(p) for p in fs.find(root)}
-        logs = []
-        again = report(f"memory://{root}", log=logs.append, **FAST)
+        caplog.set_level(logging.INFO, logger="hoi")
+        again = report(f"memory://{root}", **FAST)
+        logs = caplog.messages
         assert again["tasks"][0]["result"]["views"] == {TASK: res["tasks"][0]["result"]["views"][TASK]}
         assert f"a scratch store in {sys_tmp}{os.sep}hoi-report-" in logs[0]
         assert {p: fs.cat_file(p) for p in fs.find(root)} == before and os.listdir(sys_tmp) == []

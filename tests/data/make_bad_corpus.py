@@ -79,14 +79,12 @@ def build_base(base: Path) -> None:
     synth_grab(base / "grab", subjects=1, sequences_per_subject=2, frames=240, seed=0)
     synth_ho3d(base / "ho3d", sequences=2, frames=40, seed=0)
     store = base / "store.zarr"
-    prepare_grab(base / "grab", base / "grab" / "mano", store, workers=0, log=lambda *a: None,
+    prepare_grab(base / "grab", base / "grab" / "mano", store, workers=0,
                  params=PrepareParams(points=200, window=10, stride=5))
-    perturb_store(store, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0,
-                  log=lambda *a: None)
+    perturb_store(store, mode="balanced", sigmas=mode_sigmas("balanced"), seed=0, workers=0)
     from hstnet.train import TrainConfig, train
 
-    train(TrainConfig(store=str(store), out=str(base / "run"), preset="tiny", steps=1, batch_size=2, val_every=1),
-          log=lambda *a: None)
+    train(TrainConfig(store=str(store), out=str(base / "run"), preset="tiny", steps=1, batch_size=2, val_every=1))
 
 
 def _link_copy(src: Path, dst: Path) -> None:

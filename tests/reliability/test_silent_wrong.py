@@ -188,13 +188,12 @@ def test_split_file_with_a_split_named_twice(tmp_path):
         load_splits(f)
 
 
-def test_split_naming_some_unknown_objects_warns_once():
+def test_split_naming_some_unknown_objects_warns_once(caplog):
     from pipelines.prepare import check_split_coverage
 
-    said = []
-    check_split_coverage({"test": ["mug", "teapot"], "train": ["apple"]}, {"mug", "apple", "camera"}, "object",
-                         said.append)
-    assert said == ["warning: --split-file: split 'test': 1 object(s) not in this source, ignored: teapot"]
+    check_split_coverage({"test": ["mug", "teapot"], "train": ["apple"]}, {"mug", "apple", "camera"}, "object")
+    assert [r.levelname for r in caplog.records] == ["WARNING"]
+    assert caplog.messages == ["warning: --split-file: split 'test': 1 object(s) not in this source, ignored: teapot"]
 
 
 # --------------------------------------------------------------------------- numeric options
