@@ -7,6 +7,8 @@
 ``python -m hstnet.train`` takes the options of ``hoi train`` (its parser is built from
 :class:`TrainConfig`'s fields, :func:`build_parser`); a bad option or a
 :class:`hoidata.errors.HoiError` is one ``error: ...`` line on stderr, as with ``hoi``.
+(One concept, a training run, in one file, as in nanoGPT's ``train.py``: the config, the
+loop, validation, checkpoints and the torchrun entry point; a little over 500 lines.)
 
 Writes ``RUN/config.json`` (everything that made the run: options, model config, store
 and MANO hashes), ``RUN/log.jsonl`` (one JSON object per logged step: step, loss, lr,

@@ -1,5 +1,8 @@
 """Synthetic stand-ins for GRAB's 51 contact meshes, with GRAB's names and real sizes.
 
+(One recipe per object, side by side in one module: 51 short recipes are a little over
+500 lines; the primitives they are built from are in :mod:`hoidata.synth.primitives`.)
+
 GRAB's object meshes are licensed, so the synthetic dataset (:mod:`hoidata.synth.grab`)
 writes these instead under the same names (``tools/object_meshes/contact_meshes/<name>.ply``).
 Each object is built from closed primitives (:mod:`hoidata.synth.primitives`: surfaces of

@@ -3,7 +3,7 @@ than a GRAB file or a checkpoint can hold, and errors that named no file, field 
 
 Every case exits non-zero with one ``error: ...`` line naming the file (or option) and the field
 or array, no traceback, and leaves the inputs' bytes as they were (sha256 of every file). The
-memory cases run in a fresh process whose peak RSS (``ru_maxrss``) must stay far below what the
+memory cases run in a fresh process whose peak RSS (``VmHWM``) must stay far below what the
 old code allocated (6 GB for the zip bomb, ~17 GB for d_model 16384). Prepare cases run with the
 default worker count (a local dask cluster) unless they say ``--workers 0``.
 """
@@ -119,7 +119,13 @@ for argv in json.loads(sys.argv[1]):
     except BaseException as e:  # what standalone_mode=False lets through: the test reports it
         code = repr(e)
     out.append(code)
-print(json.dumps({{"codes": out, "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
+# VmHWM: this process's own peak (ru_maxrss is kept across fork and exec, so it would report
+# the pytest parent's peak whenever that was larger)
+try:
+    hwm = next(int(ln.split()[1]) for ln in open("/proc/self/status") if ln.startswith("VmHWM:"))
+except (OSError, StopIteration):
+    hwm = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({{"codes": out, "maxrss_mb": hwm / 1024}}))
 """
 
 
