@@ -33,7 +33,7 @@ import numpy as np
 from . import store as st
 from .checked import checked
 from .errors import StoreError
-from .geometry import MIRROR
+from .geometry import mirror_points, mirror_rotation
 
 #: MANO parameter arrays of a view, with their Dataset names.
 PARAM_ARRAYS = ("global_orient", "hand_pose", "transl")
@@ -380,14 +380,16 @@ class Split:
         return View(self, name, st.open_view(self.group, name, self.store.path))
 
     # -- objects and MANO in this split's terms
-    def object_centres(self, frames) -> np.ndarray:
+    def object_centres(self, frames, rotation: np.ndarray | None = None,
+                       translation: np.ndarray | None = None) -> np.ndarray:
         """``(n, 3) float64``: the posed centre of the frames' object (the mean of its surface
         samples, :attr:`Store.object_centroids`), world frame, metres; ``frames`` are split
-        frame indices (a slice or an index array)."""
+        frame indices (a slice or an index array). ``rotation (n, 3, 3)`` and ``translation
+        (n, 3)``: the frames' object pose, when the caller has read it already."""
         c = self.clean
         o = np.asarray(c["frame/object"][frames])
-        R = np.asarray(c["object/rotation"][frames], np.float64)
-        t = np.asarray(c["object/translation"][frames], np.float64)
+        R = np.asarray(c["object/rotation"][frames] if rotation is None else rotation, np.float64)
+        t = np.asarray(c["object/translation"][frames] if translation is None else translation, np.float64)
         return np.einsum("ni,nij->nj", self.store.object_centroids[o], R) + t
 
     @cached_property
@@ -448,7 +450,6 @@ class Split:
 
         left = bool(self.table["hand"][row] == "left")
         flip = world and left
-        m = np.asarray([-1.0, 1.0, 1.0], np.float32)
         data, coords = {}, {}
         source = read(c, "frame/source_frame")
         coords["frame"] = ("frame", frames.astype(np.int64), {"description": f"frame index in split {self.name!r}"})
@@ -459,10 +460,10 @@ class Split:
         for key, out in (("hand/verts", "verts"), ("hand/joints", "joints")):
             if key in v:
                 a = read(v, key)
-                data[out] = (v[key].metadata.dimension_names, a * m if flip else a, _var_attrs(v[key]))
+                data[out] = (v[key].metadata.dimension_names, mirror_points(a) if flip else a, _var_attrs(v[key]))
         if "features/closest_offset" in v:
             a = read(v, "features/closest_offset")
-            data["closest_offset"] = (("frame", "vertex", "xyz"), a * m if flip else a,
+            data["closest_offset"] = (("frame", "vertex", "xyz"), mirror_points(a) if flip else a,
                                       _var_attrs(v["features/closest_offset"]))
             data["closest_index"] = (("frame", "vertex"), read(v, "features/closest_index"),
                                      _var_attrs(v["features/closest_index"]))
@@ -474,14 +475,14 @@ class Split:
             if view == "clean" and key in c:
                 a = read(c, key)
                 if flip and key == "hand/root_joint":
-                    a = a * m
+                    a = mirror_points(a)
                 data[key.split("/")[1]] = (c[key].metadata.dimension_names, a, _var_attrs(c[key]))
         R = read(c, "object/rotation")
         t = read(c, "object/translation")
         o = int(read(c, "frame/object")[0]) if n else self.store.object_entry(str(self.table["object_name"][row]))
         if flip:
-            R = (MIRROR.astype(np.float32) @ R @ MIRROR.astype(np.float32)).astype(np.float32)
-            t = t * m
+            R = mirror_rotation(R).astype(np.float32)  # M R M poses the original entry
+            t = mirror_points(t)
             o = self.store.object_entry(self.store.objects[o], mirrored=False)
         data["object_rotation"] = (("frame", "row", "col"), R, _var_attrs(c["object/rotation"]))
         data["object_translation"] = (("frame", "xyz"), t, _var_attrs(c["object/translation"]))

@@ -151,10 +151,9 @@ class WindowDataset(torch.utils.data.Dataset):
             # or view being (re)written is refused, never read as fill values
             store = open_store(self.store)
             split = store[self.split]
-            split.view(self.view)
+            vg = split.view(self.view).zarr_group
             self._group = store.group
             sg = split.group
-            vg = sg if st.view_path(self.view) == "" else sg[self.view]
             self._arrays = {
                 "verts_in": vg["hand/verts"], "feat_in": vg[self.feature_array],
                 "verts_gt": sg["hand/verts"], "joints_gt": sg["hand/joints"],

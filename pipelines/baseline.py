@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from hoidata import __version__, open_store
+from hoidata import Store, __version__
 from hoidata import store as st
 from hoidata.errors import StoreError
 from hoidata.errors import InputError
@@ -51,8 +51,8 @@ def run_baseline(path: str | os.PathLike, *, view: str, method: str, name: str |
         raise StoreError(f"--frame {frame!r}: one of {', '.join(FRAMES)}")
     p = os.fspath(path)
     group = st.open_group(p, mode="r+")  # the outputs' door; the inputs are read through the Store
-    store = open_store(p)
-    splits = splits or [s for s in store if store[s].ground_truth]
+    store = Store(p, group)  # the same group, checked once by open_group
+    splits = splits or st.ground_truth_splits(group)
     for s in splits:
         store.split(s, "hoi baseline writes baselines to compare with the clean hand")
     name = st.check_view_name(method if name is None else name)  # an empty --name is refused

@@ -14,9 +14,10 @@ import os
 import uuid
 
 import numpy as np
+import zarr
 
 from hoidata import metrics as M
-from hoidata import open_store
+from hoidata import Store, open_store
 from hoidata import store as st
 from hoidata.checked import checked
 from hoidata.errors import StoreError
@@ -31,9 +32,12 @@ COLUMNS = (("mpjpe_mm", "MPJPE mm"), ("mpvpe_mm", "MPVPE mm"), ("iv_cm3", "IV cm
 
 def geometric_block(task: dict) -> dict:
     """Worker task: IV, PD and per-frame contact IoU of each view on some frames."""
-    store = open_store(task["store"])
+    # the client opened the store through open_store and verified every chunk the task reads: the
+    # worker takes the group as it is (no second check of the contract per task), and a chunk that
+    # does not decode is still named here
+    p = task["store"]
+    store = Store(p, zarr.open_group(p, mode="r", use_consolidated=False))
     sp = store[task["split"]]
-    # the client verified that every chunk exists; a chunk that does not decode is named here
     sg = checked(sp.group, store.path, missing=False)
     frames = np.asarray(task["frames"])
     objs = sg["frame/object"].get_orthogonal_selection((frames,))
@@ -48,7 +52,7 @@ def geometric_block(task: dict) -> dict:
         sel = objs == o
         gt_contact[sel] = M.contact_masks(gt[sel], ov, of, task["threshold"], R[sel], t[sel])
     for view in task["views"]:
-        vg = sg if view == "clean" else checked(sp.view(view).zarr_group, store.path, missing=False)
+        vg = sg if view == "clean" else checked(sp.group[view], store.path, missing=False)
         v = vg["hand/verts"].get_orthogonal_selection((frames,)).astype(np.float64)
         iv = np.zeros(len(frames))
         pd = np.zeros(len(frames))

@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-from hoidata import open_store
+from hoidata import Store
 from hoidata import store as st
 from hoidata.errors import StoreError
 from hoidata.features import ANCHORS, anchor_points, fixed_anchor_offsets, object_trees
@@ -28,7 +28,7 @@ def compute_features(path: str | os.PathLike, *, view: str = "clean", anchor: st
         raise StoreError(f"--anchor {anchor!r}: one of {', '.join(ANCHORS)}")
     p = os.fspath(path)
     group = st.open_group(p, mode="r+")  # the features arrays' door; the inputs are read through the Store
-    store = open_store(p)
+    store = Store(p, group)  # the same group, checked once by open_group
     points = store.object_points
     clean = st.view_path(view) == ""
     if splits:
@@ -36,7 +36,7 @@ def compute_features(path: str | os.PathLike, *, view: str = "clean", anchor: st
             store.split(s, "its clean view has no hand to compute features of "
                            "(name a view: --view perturbed/NAME)" if clean else None)
     elif clean:  # every split with a clean hand
-        splits = [s for s in store if store[s].ground_truth]
+        splits = st.ground_truth_splits(group)
     else:  # every split that holds the view (a tracker's output may exist in one split only)
         splits = [s for s in store if st.view_path(view) in store[s]]
         if not splits:
@@ -49,7 +49,7 @@ def compute_features(path: str | os.PathLike, *, view: str = "clean", anchor: st
         for s in splits:
             spl = store[s]
             src = spl.view(view)  # checked reads: a missing or damaged chunk is a one-line error
-            vg = st.open_view(group[s], view, p)  # the same view's group, written into
+            vg = src.zarr_group  # the same (writable) group, written into
             F = len(spl)
             chunk = spl.chunk
             if anchor == "closest-vertex":

@@ -293,7 +293,7 @@ def run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePara
         objects = group["objects"]
         names = list(objects["names"][:])
         mirrored = objects["mirrored"][:]
-        points = objects["points"]
+        points = np.asarray(objects["points"][...])  # (O, P, 3), read once: every task takes its entries
         entry_of = {(n, bool(m)): i for i, (n, m) in enumerate(zip(names, mirrored))}
 
         # trust only what is flushed: items whose frames are wholly on disk survive, the rest is redone

@@ -132,6 +132,7 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
     coarse_w = writers[coarse_name]
     fine_w = writers.get(out_name) if post_opt else None
     has_params = "hand/params/hand_pose" in src
+    is_left = np.asarray(rsg["frame/is_left"][...]) if post_opt else None
     with progress_bar(f"refine {split}", int(cl.sum()), unit="frames") as advance:
         advance(int(cl[:first].sum()))
         for j in range(first, len(cs)):
@@ -141,7 +142,7 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
             verts_in = src["hand/verts"][sl]
             R = rsg["object/rotation"][sl].astype(np.float64)
             t = rsg["object/translation"][sl].astype(np.float64)
-            centres = spl.object_centres(sl).astype(np.float32)  # the centre training normalises around
+            centres = spl.object_centres(sl, R, t).astype(np.float32)  # the centre training normalises around
             t0 = time.perf_counter()
             coarse = refine_clip(model, verts_in, src[feat_name][sl], centres, window, stride, batch_size, device,
                                  rotation=R.astype(np.float32), translation=t.astype(np.float32))
@@ -150,17 +151,16 @@ def refine_store(path: str | os.PathLike, *, checkpoint: str | os.PathLike, view
             coarse_w.append({"hand/verts": coarse, "hand/joints": cj.astype(np.float32)})
             coarse_w.flush()
             if post_opt:
-                left = bool(rsg["frame/is_left"][int(a)])
-                row = int(rsg["frame/sequence"][int(a)])
+                left = bool(is_left[int(a)])
+                row = int(spl.frame_rows[int(a)])
+                template = rsg["sequences/v_template"][row]
                 if has_params:
                     init = {k: src[f"hand/params/{k}"][sl] for k in ("global_orient", "hand_pose", "transl")}
                 else:  # no parameters in the input view: start flat, translated onto the coarse hand
-                    init = _flat_init(layers["left" if left else "right"], coarse, left,
-                                      rsg["sequences/v_template"][row])
+                    init = _flat_init(layers["left" if left else "right"], coarse, left, template)
                 t0 = time.perf_counter()
                 fit = fit_clip(layers["left" if left else "right"], coarse, init, is_left=left,
-                               v_template=rsg["sequences/v_template"][row], betas=rsg["sequences/betas"][row],
-                               cfg=postopt)
+                               v_template=template, betas=rsg["sequences/betas"][row], cfg=postopt)
                 t_fit = time.perf_counter() - t0
                 it = int(fit["info"]["iterations"])
                 fine_w.append({"hand/verts": fit["verts"], "hand/joints": fit["joints"],

@@ -68,7 +68,7 @@ def show_sequence(store, *, split: str, sequence: str, views: list[str], out, ha
     sequence = str(sequence)
     row = sp.row(sequence, hand)
     hand = str(sp.table["hand"][row])
-    seq_frames = sp.frames(sequence, hand)
+    seq_frames = np.flatnonzero(sp.frame_rows == row).astype(np.int64)
     n = len(seq_frames)
     if n == 0:
         raise StoreError(f"{p}: split {split!r}: sequence {sequence!r} has no stored frames")

@@ -43,7 +43,7 @@ def build_html(path: str | os.PathLike, *, split: str, sequence: str, views: lis
     sp = store.split(split, needs="hoi show draws the clean hand beside the views")
     row = sp.row(sequence, hand)
     hand = str(sp.table["hand"][row])
-    frames = sp.frames(sequence, hand)
+    frames = np.flatnonzero(sp.frame_rows == row).astype(np.int64)
     if len(frames) == 0:
         raise StoreError(f"{p}: split {split!r}: sequence {sequence!r} has no stored frames")
     views = views or ["clean"]
