@@ -28,7 +28,7 @@ import numpy as np
 from hoidata.errors import InputError, StoreError
 from hoidata.progress import progress_bar
 
-from hoidata.outputs import _check_place, hoi_store_state, is_remote
+from hoidata.outputs import _check_place, _refuse, hoi_store_state, is_remote
 
 FORMATS = ("ply", "obj")
 #: The record of an export, in DIR.
@@ -58,10 +58,6 @@ def read_marker(path: str | os.PathLike) -> dict | None:
             and isinstance(doc.get("files"), list) and all(isinstance(f, str) for f in doc["files"])):
         return doc
     return None
-
-
-def _refuse(path: str, option: str, message: str):
-    raise InputError(path, option, message)
 
 
 def check_export_out(out: str | os.PathLike, *, overwrite: bool, option: str = "--out") -> dict | None:
@@ -165,7 +161,7 @@ def export_sequence(store, *, split: str, sequence: str, hand: str | None = None
     Returns the record written to ``export.json`` plus ``"path"`` (``out``) and ``"seconds"``.
     """
     from hoidata import __version__, open_store
-    from hoidata.geometry import mirror_faces
+    from hoidata.geometry import mirror_faces, pose_points
 
     t0 = time.perf_counter()
     fmt = str(fmt).lower()
@@ -226,7 +222,7 @@ def export_sequence(store, *, split: str, sequence: str, hand: str | None = None
     batch = max(1, _POSE_BATCH_BYTES // max(1, obj_v.size * 8))
     with progress_bar(f"export {record['sequence']}", len(local), unit="frames") as advance:
         for b0 in range(0, len(local), batch):
-            posed = np.einsum("vi,nij->nvj", obj_v, R[b0:b0 + batch]) + t[b0:b0 + batch, None, :]  # (b, V, 3)
+            posed = pose_points(obj_v, R[b0:b0 + batch], t[b0:b0 + batch])  # (b, V, 3)
             for j in range(len(posed)):  # one file per frame and kind: the I/O
                 hand_name, obj_name = names[b0 + j]
                 trimesh.Trimesh(verts[b0 + j], hand_f, process=False).export(os.path.join(out, hand_name))

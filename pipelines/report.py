@@ -43,16 +43,16 @@ TASKS = [
     ("GRAB-R (0.5)", "pose", Sigmas(pose=0.5), "r-0.5"),
     ("GRAB-B (0.01 & 0.3)", "balanced", Sigmas(trans=0.01, rot=0.05, pose=0.3), "b-0.01-0.3"),
 ]
-#: (view suffix, method, options, row label). The object-frame row shows how much of a
-#: refiner's gain plain smoothing gets once it works relative to the object (docs/hstnet.md).
-BASELINES = (("gaussian", "gaussian", {"sigma": 2.0}, "Gaussian smoothing (sigma 2 frames)"),
-             ("savgol", "savgol", {"window": 9, "polyorder": 2}, "Savitzky-Golay (9, 2)"),
+#: (view suffix, method, options, row label, what it does as the progress sentence says it). The
+#: object-frame row shows how much of a refiner's gain plain smoothing gets once it works relative
+#: to the object (docs/hstnet.md).
+BASELINES = (("gaussian", "gaussian", {"sigma": 2.0}, "Gaussian smoothing (sigma 2 frames)",
+              "smoothing with a Gaussian (sigma 2 frames)"),
+             ("savgol", "savgol", {"window": 9, "polyorder": 2}, "Savitzky-Golay (9, 2)",
+              "smoothing with a Savitzky-Golay filter (window 9 frames, polynomial order 2)"),
              ("gaussian-object", "gaussian", {"sigma": 6.0, "frame": "object"},
-              "Gaussian smoothing in the object's frame (sigma 6)"))
-#: What each baseline does, as the progress sentences say it (keyed by view suffix).
-BASELINE_WORDS = {"gaussian": "smoothing with a Gaussian (sigma 2 frames)",
-                  "savgol": "smoothing with a Savitzky-Golay filter (window 9 frames, polynomial order 2)",
-                  "gaussian-object": "smoothing with a Gaussian in the object's frame (sigma 6 frames)"}
+              "Gaussian smoothing in the object's frame (sigma 6)",
+              "smoothing with a Gaussian in the object's frame (sigma 6 frames)"))
 #: Room a scratch store needs beyond its estimate (metadata, a consolidated zarr.json).
 SCRATCH_SLACK_BYTES = 16 << 20
 #: Views are noisier than the clean hand and compress worse: their room is estimated as
@@ -133,11 +133,12 @@ def _copy(fs, root: str, files: list[str], dest: str) -> None:
     fs.get([f"{root}/{r}" for r in files], [os.path.join(dest, r) for r in files])
 
 
-def _scratch_size(fs, root: str, split: str, copied: int, views_per_task: int) -> int:
-    """Bytes a scratch store needs: the copy plus one task's views (each estimated from the
-    split's clean ``hand/`` and ``features/`` arrays, times :data:`VIEW_SIZE_FACTOR`)."""
-    per_view = sum(_files(fs, root, f"{split}/hand").values()) + sum(_files(fs, root, f"{split}/features").values())
-    return int(copied + views_per_task * per_view * VIEW_SIZE_FACTOR) + SCRATCH_SLACK_BYTES
+def _scratch_size(files: dict[str, int], split: str, views_per_task: int) -> int:
+    """Bytes a scratch store needs: the copy (``files``: path -> bytes) plus one task's views
+    (each estimated from the split's clean ``hand/`` and ``features/`` arrays among ``files``,
+    times :data:`VIEW_SIZE_FACTOR`)."""
+    per_view = sum(b for f, b in files.items() if f.startswith((f"{split}/hand/", f"{split}/features/")))
+    return int(sum(files.values()) + views_per_task * per_view * VIEW_SIZE_FACTOR) + SCRATCH_SLACK_BYTES
 
 
 def _scratch_dir(path: str, need: int) -> str:
@@ -177,7 +178,7 @@ def make_scratch_store(path: str, split: str, views_per_task: int = 1) -> tuple[
     files = {"zarr.json": int(fs.size(f"{root}/zarr.json"))}
     files.update(_files(fs, root, "objects"))
     files.update(_files(fs, root, split, skip=st.VIEW_KINDS))
-    need = _scratch_size(fs, root, split, sum(files.values()), views_per_task)
+    need = _scratch_size(files, split, views_per_task)
     tmp = _scratch_dir(path, need)
     try:
         logger.info(f"Copying the {split} split's clean arrays ({sum(files.values()) / 1e6:,.1f} MB) into a scratch "
@@ -259,9 +260,10 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
             for title, mode, sig, name in tasks:
                 view = f"perturbed/{name}"
                 noise = f"{_noise_words(sig)}, seed {seed}"
-                if keep_views and _matching_perturbed(g, split, view, mode, sig, seed):
+                reuse = _matching_perturbed(g, split, view, mode, sig, seed)
+                if reuse and keep_views:
                     logger.info(f"{title}: reusing the store's {view} (the {split} split with {noise}).")
-                elif not keep_views and _matching_perturbed(g, split, view, mode, sig, seed):
+                elif reuse:
                     logger.info(f"{title}: copying the store's {view} (the {split} split with {noise}) into the "
                                 "scratch store.")
                     _copy_view(p, work, split, view)
@@ -272,9 +274,9 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
                 advance()
                 views, labels = [view], {view: "Perturbation"}
                 if table == 1:
-                    for suffix, method, kw, label in BASELINES:
+                    for suffix, method, kw, label, words in BASELINES:
                         bname = f"{name}-{suffix}"
-                        logger.info(f"{title}: {BASELINE_WORDS[suffix]}.")
+                        logger.info(f"{title}: {words}.")
                         run_baseline(work, view=view, method=method, name=bname, splits=[split], overwrite=True, **kw)
                         views.append(f"predictions/{bname}")
                         labels[f"predictions/{bname}"] = label
