@@ -781,18 +781,9 @@ def train_cmd(store, view, out, train_split, val_split, model_name, preset, conf
     Multi-GPU:
       torchrun --nproc_per_node 4 -m hstnet.train data/grab.zarr --out runs/paper
     """
-    from hstnet.train import TrainConfig, train
+    from hstnet.train import TrainConfig, model_overrides, train
 
-    overrides = {}
-    if config_file:
-        try:
-            overrides = json.loads(open(config_file).read())
-        except ValueError as err:
-            raise click.BadParameter(f"{config_file}: not JSON ({err})", param_hint="--config")
-    if spatial:
-        overrides["spatial"] = spatial
-    if temporal:
-        overrides["temporal"] = temporal
+    overrides = model_overrides(config_file, spatial, temporal)  # one reading of --config for both entry points
     cfg = TrainConfig(store=store, view=view, out=out, train_split=train_split, val_split=val_split,
                       model=model_name, preset=preset, model_overrides=overrides, anchor=anchor, steps=steps,
                       epochs=epochs, batch_size=batch_size, lr=lr,

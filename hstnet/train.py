@@ -478,30 +478,37 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     return args
 
 
-def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    """The :class:`TrainConfig` of parsed options (``--config`` JSON, then ``--spatial`` and
-    ``--temporal``, as model overrides). A ``--config`` that is not a JSON object is a
-    :class:`hoidata.errors.InputError` naming the file."""
+def model_overrides(config_file: str | None, spatial: str | None = None, temporal: str | None = None) -> dict:
+    """The model config overrides of ``hoi train`` / ``python -m hstnet.train``: the ``--config``
+    JSON object, then ``--spatial`` and ``--temporal``. A ``--config`` that cannot be read or is
+    not a JSON object is a :class:`hoidata.errors.InputError` naming the file."""
     from hoidata.errors import InputError
 
     overrides = {}
-    if args.config_file:
+    if config_file:
         try:
-            with open(args.config_file) as fh:
+            with open(config_file) as fh:
                 overrides = json.loads(fh.read())
         except OSError as err:
-            raise InputError(args.config_file, None, f"--config: cannot read ({err.strerror or err})") from None
+            raise InputError(config_file, None, f"--config: cannot read ({err.strerror or err})") from None
         except ValueError as err:
-            raise InputError(args.config_file, None, f"--config: not JSON ({err})") from None
+            raise InputError(config_file, None, f"--config: not JSON ({err})") from None
         if not isinstance(overrides, dict):
-            raise InputError(args.config_file, None, f"--config: not a JSON object of model config overrides "
-                                                     f"(got {type(overrides).__name__})")
-    if args.spatial:
-        overrides["spatial"] = args.spatial
-    if args.temporal:
-        overrides["temporal"] = args.temporal
+            raise InputError(config_file, None, f"--config: not a JSON object of model config overrides "
+                                                f"(got {type(overrides).__name__})")
+    if spatial:
+        overrides["spatial"] = spatial
+    if temporal:
+        overrides["temporal"] = temporal
+    return overrides
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """The :class:`TrainConfig` of parsed options (:func:`model_overrides` from ``--config``,
+    ``--spatial`` and ``--temporal``)."""
     opts = {f.name: getattr(args, f.name) for f in fields(TrainConfig) if "help" in f.metadata}
-    return TrainConfig(store=args.store, model_overrides=overrides, **opts)
+    return TrainConfig(store=args.store, model_overrides=model_overrides(args.config_file, args.spatial,
+                                                                         args.temporal), **opts)
 
 
 def main(argv: list[str] | None = None) -> None:
