@@ -15,7 +15,10 @@ from hoidata.synth.hand_model import (
     GRASP_CYLINDER,
     TIP_IDS,
     WRIST_RING_IDS,
+    PCA_SCALE,
+    pca_row_norms,
     build_hand_arrays,
+    digit_grasp_coefficients,
     grasp_pose_coefficients,
 )
 
@@ -231,9 +234,13 @@ def test_joint_chain_is_anatomical(right):
 # --------------------------------------------------------- blend shapes
 
 
-def test_pca_basis_is_orthonormal(right):
+def test_pca_rows_are_orthogonal_with_the_calibrated_norm(right):
     h = right["hands_components"]
-    np.testing.assert_allclose(h @ h.T, np.eye(45), atol=1e-10)
+    np.testing.assert_allclose(h @ h.T, np.diag(pca_row_norms() ** 2), atol=1e-10)
+    assert (pca_row_norms() >= PCA_SCALE).all()
+    # the sample coefficients are in the same units: their poses stay within a plausible range
+    poses = right["hands_coeffs"] @ h
+    assert np.abs(poses).max() < 3.0
 
 
 def test_blend_shape_magnitudes(right):
@@ -268,7 +275,7 @@ def test_deterministic_for_a_seed():
         np.testing.assert_array_equal(a[key], b[key])
     np.testing.assert_array_equal(a["v_template"], c["v_template"])
     assert not np.allclose(a["posedirs"], c["posedirs"])
-    np.testing.assert_array_equal(a["hands_components"][:9], c["hands_components"][:9])
+    np.testing.assert_array_equal(a["hands_components"][:10], c["hands_components"][:10])
     np.testing.assert_allclose(
         grasp_pose_coefficients(0.7) @ a["hands_components"][:24],
         grasp_pose_coefficients(0.7) @ c["hands_components"][:24])
@@ -290,7 +297,7 @@ def test_smplx_flexion_closes_the_hand(right):
     model = _mano(right, batch=1)
     rest = right["v_template"]
     pose = np.zeros((1, 24))
-    pose[0, 0] = 2.0
+    pose[0, 0] = 2.0 / PCA_SCALE  # 2 rad along the flexion synergy
     flexed, _ = _forward(model, pose)
     flexed = flexed[0]
     tips = [TIP_IDS[n] for n in ("index", "middle", "ring", "pinky")]
@@ -331,6 +338,34 @@ def test_grasp_coefficients_wrap_the_cylinder(right):
     trimesh = pytest.importorskip("trimesh")
     v, f = _seal(verts[2], right["f"])
     _assert_no_self_intersection(trimesh.Trimesh(v, f, process=False))
+
+
+def test_digit_closures_pose_each_digit_alone(right):
+    """24 coefficients of per-digit closures give exactly the 45-D pose with each digit's joints
+    at its closure times the power grasp's angles (smplx without PCA), and closing one digit
+    leaves the other digits where they were."""
+    pytest.importorskip("smplx")
+    closures = np.array([0.9, 0.2, 0.5, 0.7, 0.4])  # index, middle, ring, pinky, thumb
+    verts, _ = _forward(_mano(right), digit_grasp_coefficients(closures))
+    grasp = grasp_pose_coefficients(1.0) @ right["hands_components"][:24]  # axis-angle, 45
+    pose = np.zeros(45)
+    for c, name in zip(closures, ("index", "middle", "ring", "pinky", "thumb")):
+        for j in FINGER_JOINTS[name]:
+            pose[3 * (j - 1): 3 * j] = c * grasp[3 * (j - 1): 3 * j]
+    ref, _ = _forward(_mano(right, n_comps=45), pose)
+    np.testing.assert_allclose(verts, ref, atol=1e-6)
+    # only the index closes: the other digits' vertices do not move
+    alone, _ = _forward(_mano(right), digit_grasp_coefficients([0.9, 0, 0, 0, 0]))
+    owner = right["weights"].argmax(1)
+    moved = np.linalg.norm(alone[0] - right["v_template"], axis=1)
+    assert np.median(moved[np.isin(owner, FINGER_JOINTS["index"][1:])]) > 0.02
+    others = np.isin(owner, FINGER_JOINTS["middle"] + FINGER_JOINTS["ring"] + FINGER_JOINTS["pinky"]
+                     + FINGER_JOINTS["thumb"])
+    unskinned = right["weights"][:, list(FINGER_JOINTS["index"])].sum(1) == 0
+    assert others.sum() > 300 and unskinned[others].mean() > 0.9
+    assert moved[others & unskinned].max() < 5e-4  # (pose correctives reach a few mm across a joint)
+    with pytest.raises(ValueError, match="cannot express"):
+        digit_grasp_coefficients(closures, n_comps=6)
 
 
 def test_grasp_coefficients_respect_hands_mean(right):

@@ -382,6 +382,35 @@ def test_contact_labels_match_the_nearest_hand_part(seqs, synth):
     assert agree >= 0.95 * total
 
 
+def test_grasps_rest_on_fingertip_pads(seqs, synth):
+    """At mid-grasp the active hand touches the object (|signed distance| <= 2 mm, trimesh's
+    closest points on the object mesh) with the pads of its distal phalanges, not only with a
+    vertex or two of the middle phalanges."""
+    from hoidata.mano import load_mano
+
+    root = synth[0]
+    part = {s: np.asarray(load_mano(root / "mano", s).arrays["weights"]).argmax(1) for s in ("right", "left")}
+    distal_joints = [3, 6, 9, 12, 15]
+    n_touch, n_distal, digits = [], [], []  # per sequence: vertices touching, of them on pads, digits
+    for s in seqs:
+        d, info = s["d"], s["info"]
+        side = info["hand"]
+        f = (info["grasp"][0] + info["grasp"][1]) // 2
+        R = Rotation.from_rotvec(d["object"]["params"]["global_orient"][f]).as_matrix()
+        local = (s["hands"][side][f] - d["object"]["params"]["transl"][f]) @ R.T  # into the mesh's frame
+        _, dist, _ = trimesh.proximity.closest_point(s["mesh"], local)
+        touch = dist <= 0.002
+        pads = np.isin(part[side], distal_joints)
+        n_touch.append(int(touch.sum()))
+        n_distal.append(int((touch & pads).sum()))
+        digits.append(len(np.unique(part[side][touch & pads])))
+    n_touch, n_distal, digits = map(np.array, (n_touch, n_distal, digits))
+    assert n_distal.sum() >= 0.4 * n_touch.sum(), (n_touch, n_distal)
+    side = np.array([s["info"]["mode"] == "side" for s in seqs])  # wrapping grasps (top ones rest flat)
+    assert side.sum() >= 4 and (digits[side] >= 2).mean() >= 0.6, (digits, side)
+    assert np.median(n_touch) >= 6, n_touch
+
+
 def test_splits_all_represented(synth):
     _, summary, _ = synth
     splits = summary["splits"]

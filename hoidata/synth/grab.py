@@ -155,7 +155,9 @@ def _make_sequence(spec: Spec, kits: dict[str, HandKit], subj: dict, seed: int, 
         "touch": [int(touch.start), int(touch.end)] if touch is not None else None,
         "touch_window": ([int(touch.start - touch.transition), int(touch.end + touch.transition)]
                          if touch is not None else None),
-        "closure": float(hf.closures[grasp.closure_index]), "gap": float(grasp.gap), "mode": grasp.mode,
+        "closure": float(hf.closures[grasp.closure_index]),
+        "digit_closures": [float(c) for c in hf.closures[grasp.digit_index]],
+        "gap": float(grasp.gap), "mode": grasp.mode,
         "table_z": sc.table_z,
     }
     return _pack(sc, hands, R_o, t_o, contact_obj, present), info

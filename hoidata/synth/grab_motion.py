@@ -10,7 +10,8 @@ per seed, vectorised over frames, 120 fps:
   between thumb and fingertips) is aimed at a grasp site and moved along the approach
   direction to exact first contact, where its nearest vertex is 2 mm from the samples; the
   fingers then close until the middle/distal phalanges of two digits reach the surface
-  without any vertex going > 2 mm into the object or under the table. The best of a few
+  without any vertex going > 2 mm into the object or under the table, and each digit closes
+  on until its pad is 1 mm into the surface (or would go deeper than 2 mm). The best of a few
   approach directions/pre-shapes is kept (feasible, wraps two digits, most vertices within
   5 mm);
 * from the end of the closing (``info["grasp"][0]``) to the put-down (``info["grasp"][1]``)
@@ -48,6 +49,7 @@ from scipy.spatial.transform import Rotation
 
 from . import objects as O
 from .grasp import N_COMPS, Grasp, HandFrame, HandKit, Ray, find_grasp, hand_rotation
+from .hand_model import pca_row_norms
 from .motion import START_DISTANCE, keyframes, minjerk, ramp, rz, slerp, smooth_noise, unit
 
 #: Intents whose keyframes bring the object to the head / tilt it (the others: see object_motion).
@@ -149,7 +151,8 @@ class Scene:
 @dataclass
 class Touch:
     """The other hand's hold in a bimanual sequence: frames [start, end) attached, ``transition``
-    frames to get there and back; hand rotation / placement in the object frame, closure index."""
+    frames to get there and back; hand rotation / placement in the object frame, the closure
+    the whole hand closed to and the PCA coefficients of the hold (its digits pressed on)."""
 
     start: int
     end: int
@@ -157,6 +160,7 @@ class Touch:
     R: np.ndarray
     P: np.ndarray
     closure_index: int
+    coeffs: np.ndarray
 
 
 _UP = np.array([0.0, 0.0, 1.0])
@@ -335,12 +339,13 @@ def active_hand(sc: Scene, hf: HandFrame, grasp: Grasp, Rd: np.ndarray, od: np.n
     pose = np.empty((T, N_COMPS))
     pose[:] = closure0 + s_app[:, None] * (c_open - closure0)
     s_close = minjerk((t - close - 0.3 * n["close"]) / (0.7 * n["close"]))
-    pose = pose + s_close[:, None] * (hf.coeffs[grasp.closure_index] - pose)
+    pose = pose + s_close[:, None] * (grasp.coeffs - pose)
     s_open = minjerk((t - release) / (0.6 * n["release"]))
     pose = pose + s_open[:, None] * (c_open - pose)
     finger_env = np.clip(ramp(t, close - 0.2 * n["approach"], close - 0.5 * n["approach"])
                          + ramp(t, retreat, retreat + 0.3 * n["retreat"]), 0, 1) * ramp(t, 0, approach)
-    pose[:, :8] += noise(rng, T, 8, 0.04, 10) * finger_env[:, None] * np.linspace(1, 0.3, 8)
+    # (in radians along each row, then in the file's units)
+    pose[:, :8] += noise(rng, T, 8, 0.04, 10) * finger_env[:, None] * np.linspace(1, 0.3, 8) / pca_row_norms()[:8]
     return Track(R_h, P_h, pose), gap0
 
 
@@ -357,7 +362,7 @@ def resting_hand(sc: Scene, of: HandFrame) -> Track:
     P2 = P_idle + noise(rng, T, 3, 0.004, 25)
     R2 = np.einsum("nij,njk->nik", Rotation.from_rotvec(noise(rng, T, 3, 0.02, 25)).as_matrix(), R2)
     pose2 = np.broadcast_to(of.coeffs[of.index(0.15)], (T, N_COMPS)).copy()
-    pose2[:, :6] += noise(rng, T, 6, 0.03, 20)
+    pose2[:, :6] += noise(rng, T, 6, 0.03, 20) / pca_row_norms()[:6]
     return Track(R2, P2, pose2)
 
 
@@ -375,7 +380,7 @@ def holding_hand(sc: Scene, of: HandFrame, rest: Track, touch: Touch, R_o: np.nd
     if m.any():
         R2[m] = slerp(rest.R[m], R_att[m], w[m])
     P2 = rest.P + w[:, None] * (P_att - rest.P)
-    pose2 = rest.pose + w[:, None] * (of.coeffs[touch.closure_index] - rest.pose)
+    pose2 = rest.pose + w[:, None] * (touch.coeffs - rest.pose)
     # keep the transitions above the table (the attached stretch is checked in touch)
     moving = np.flatnonzero((w > 0) & (w < 1))
     if len(moving):
@@ -444,7 +449,7 @@ def other_hand_grasp(sc: Scene, of: HandFrame, active: Hand, R_o: np.ndarray, t_
         if g is not None and g.ok and g.n_close >= 3:
             # attached to the object over the stretch, the hand must stay above the table
             fr = np.linspace(tb - tr, te + tr, 9).round().astype(int)
-            local = of.verts[g.closure_index] @ g.R.T + g.P
+            local = g.local @ g.R.T + g.P
             zmin = float((np.einsum("vj,nij->nvi", local, R_o[fr])[:, :, 2].min(axis=1) + t_o[fr, 2]).min())
             if zmin < sc.table_z + 0.01:
                 continue
@@ -454,4 +459,4 @@ def other_hand_grasp(sc: Scene, of: HandFrame, active: Hand, R_o: np.ndarray, t_
                 break
     if found is None:
         return None
-    return Touch(tb, te, tr, found.R, found.P, found.closure_index)
+    return Touch(tb, te, tr, found.R, found.P, found.closure_index, found.coeffs)

@@ -4,8 +4,8 @@ A :class:`HandKit` holds one side's MANO model (as :func:`hoidata.mano.load_mano
 synthetic file), its PCA layer and the GRAB contact label of every vertex; :class:`HandFrame`
 is a subject's hand in its local frame at a grid of closures. :func:`find_grasp` places a
 hand along an approach direction at exact first contact with an object's surface samples
-and closes the fingers until two digits touch (metres, column convention:
-``world = R @ local + P``).
+closes the fingers until two digits touch, then closes each digit on until its pad rests on
+the surface (metres, column convention: ``world = R @ local + P``).
 """
 
 from __future__ import annotations
@@ -18,12 +18,17 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..mano import TIP_VERTEX_IDS, ManoLayer, load_mano
-from .hand_model import grasp_pose_coefficients
+from .hand_mesh import DIGITS
+from .hand_model import digit_grasp_coefficients, grasp_pose_coefficients
 from .motion import unit
 
 N_COMPS = 24
 CONTACT_RADIUS = 0.005   # object vertex labelled when a hand vertex is this close
 GRASP_CLEARANCE = 0.002  # nearest hand vertex to the object surface at the grasp
+#: How deep each digit's pad presses into the surface once the hand has closed: a pad resting
+#: on a surface, as GRAB's fitted hands do, touches it over a patch, not at one vertex.
+PRESS_DEPTH = 0.001
+PRESS_LIMIT = 1.5  # the largest closure a pressing digit reaches
 
 
 @dataclass
@@ -32,7 +37,7 @@ class HandFrame:
 
     template: np.ndarray     # (778, 3) float64 (float32 values), the subject's rest hand
     J0: np.ndarray           # (3,) wrist joint of the rest hand
-    closures: np.ndarray     # (C,) grid of closures
+    closures: np.ndarray     # (C,) grid of closures, 0 to PRESS_LIMIT
     coeffs: np.ndarray       # (C, 24) PCA coefficients of each closure
     verts: np.ndarray        # (C, 778, 3) local vertices at each closure
     palm_centre: np.ndarray  # (3,) local
@@ -42,6 +47,8 @@ class HandFrame:
     radius: float            # bounding radius about palm_centre (all closures)
     part: np.ndarray         # (778,) MANO joint owning each vertex
     pinch: np.ndarray        # (3,) local: between thumb and index/middle tips at closure 0.6
+    digit: np.ndarray        # (778,) index in DIGITS of the digit owning each vertex, -1: palm
+    distal: np.ndarray       # (778,) bool, the vertex belongs to a distal phalanx (its pad)
 
     def index(self, closure: float) -> int:
         """Index of the grid closure nearest to ``closure``."""
@@ -61,6 +68,9 @@ class HandKit:
         palm = 22 if side == "right" else 21
         self.vertex_label = np.where(part == 0, palm, base + part).astype(np.int8)
         self.part = part
+        self.digit = np.full(len(part), -1)
+        for di, dg in enumerate(DIGITS):
+            self.digit[np.isin(part, dg.joints)] = di
         self.frames: dict[str, HandFrame] = {}
 
     def template_for(self, betas: np.ndarray) -> np.ndarray:
@@ -75,7 +85,9 @@ class HandKit:
     def frame(self, key: str, template: np.ndarray) -> HandFrame:
         if key in self.frames:
             return self.frames[key]
-        closures = np.linspace(0.0, 1.0, 41)
+        # steps of 0.025: the whole hand closes to at most 1 (the power grasp), a digit
+        # pressing on to PRESS_LIMIT
+        closures = np.linspace(0.0, PRESS_LIMIT, int(round(PRESS_LIMIT / 0.025)) + 1)
         coeffs = np.stack([np.asarray(grasp_pose_coefficients(float(c), N_COMPS), np.float64) for c in closures])
         n = len(closures)
         verts, joints = self.layer(np.zeros((n, 3)), coeffs, np.zeros((n, 3)), v_template=template)
@@ -94,7 +106,8 @@ class HandKit:
             template=template, J0=J0, closures=closures, coeffs=coeffs, verts=verts, palm_centre=pc,
             palm_normal=pn, finger_dir=fd, thumb_dir=unit(verts[0, tips[0]] - J0),
             radius=float(np.linalg.norm(verts - pc, axis=2).max()), part=self.part,
-            pinch=0.5 * (verts[k6, tips[0]] + verts[k6, tips[1:3]].mean(0)))
+            pinch=0.5 * (verts[k6, tips[0]] + verts[k6, tips[1:3]].mean(0)),
+            digit=self.digit, distal=np.isin(self.part, [dg.joints[2] for dg in DIGITS]))
         return self.frames[key]
 
     def transl(self, R: np.ndarray, P: np.ndarray, J0: np.ndarray) -> np.ndarray:
@@ -118,13 +131,16 @@ class Grasp:
 
     R: np.ndarray        # (3,3) hand rotation (column convention)
     P: np.ndarray        # (3,) hand placement
-    closure_index: int
+    closure_index: int   # the closure the whole hand closed to (HandFrame grid index)
     d: np.ndarray        # approach direction (unit)
     gap: float           # nearest hand vertex to the surface samples
     n_close: int         # hand vertices within 5 mm of the surface
     ok: bool             # above the table and clear of the obstacles
     preshape: int        # closure index the fingers closed from
     score: tuple         # (ok, two digits wrap, n_close): larger is better
+    digit_index: np.ndarray   # (5,) grid index each digit closed to (DIGITS order), >= closure_index
+    coeffs: np.ndarray        # (24,) PCA coefficients of that pose
+    local: np.ndarray         # (778, 3) the hand's local vertices at that pose
     mode: str = ""       # approach mode ("top" / "side") chosen by the caller
 
 
@@ -161,7 +177,7 @@ _DIGIT_OF_PART = np.array([-1, 0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3, 4, 4, 4])
 MAX_PENETRATION = 0.002
 
 
-def _pick(dist, n_digits, bad, zmin):
+def _pick(dist, n_digits, bad, zmin, _sd=None):
     """First step where two digits touch, else the last step before a penetration/table stop."""
     bad = bad.copy()
     bad[0] = False
@@ -184,7 +200,9 @@ def find_grasp(hf: HandFrame, tree: cKDTree, normals: np.ndarray, ray: Ray, site
     the fingers until the middle/distal phalanges of two digits reach the surface, or until
     closing further would push a vertex deeper than ``MAX_PENETRATION`` into the object or
     under the table. The best grasp is feasible (above the table, clear of ``obstacles``),
-    then wraps two digits, then has the most vertices within 5 mm of the surface. With
+    then wraps two digits, then has the most vertices within 5 mm of the surface. Each digit
+    of the best then closes on by itself (:func:`_press`) until its pad is ``PRESS_DEPTH`` into
+    the surface, so the grasp touches with fingertip pads, not with a vertex or two. With
     ``lift_for_table`` a placement that would go under the table is moved up and searched again.
     """
     d = ray.d
@@ -214,7 +232,7 @@ def find_grasp(hf: HandFrame, tree: cKDTree, normals: np.ndarray, ray: Ray, site
         zmin = later[:, :, 2].min(axis=1)
         touching = (dist <= GRASP_CLEARANCE) & distal[None, :]
         n_digits = np.array([len(np.unique(digit[row])) for row in touching])
-        return dist, n_digits, (pen > MAX_PENETRATION) | (zmin < table_z + 0.001), zmin
+        return dist, n_digits, (pen > MAX_PENETRATION) | (zmin < table_z + 0.001), zmin, sd.reshape(len(later), -1)
     for anchor in anchors:
         a_local = hf.palm_centre if anchor == "palm" else hf.pinch
         for c0 in preshapes:
@@ -236,24 +254,75 @@ def find_grasp(hf: HandFrame, tree: cKDTree, normals: np.ndarray, ray: Ray, site
             if not np.isfinite(lam):
                 continue
             # close the fingers from the pre-shape: coarse steps, then the last bracket finely
-            k_all = np.arange(i0, len(hf.closures))
+            k_all = np.arange(i0, hf.index(1.0) + 1)
             coarse = k_all[::2]
             k, n_dig, zk, z0, dk = _pick(*sweep(coarse, P))
             if 0 < k < len(coarse) and coarse[k] - coarse[k - 1] > 1:
-                fine = np.arange(coarse[k - 1], min(coarse[k] + 1, len(hf.closures)))
+                fine = np.arange(coarse[k - 1], min(coarse[k] + 1, len(k_all) + i0))
                 k2, n_dig, zk, _, dk = _pick(*sweep(fine, P))
                 ci = int(fine[k2])
             else:
                 ci = int(coarse[k])
             world = hf.verts[ci] @ R.T + P
             n_close = int((dk <= CONTACT_RADIUS).sum())
-            gap = float(dk.min()) if np.isfinite(dk).any() else CONTACT_RADIUS
             ok = float(min(zk, z0)) >= table_z + 0.001
             if obstacles is not None:
-                od, _ = obstacles.query(world, k=1, distance_upper_bound=0.003)
-                ok = ok and not np.isfinite(od).any()
+                ok = ok and not _hits(obstacles, world)
             score = (ok, bool(n_dig >= 2), n_close)
-            if best is None or score > best[0]:
-                best = (score, Grasp(R, P, ci, d, gap, n_close, ok, i0, score))
+            if best is not None and score <= best[0]:
+                continue
+            # then each digit closes on until its pad rests on the surface
+            ks = np.arange(ci, len(hf.closures))
+            dist, _, _, zmin, sd = sweep(ks, P)
+            steps = _press(hf, sd, zmin, table_z)
+            local = _digits_at(hf, ci + steps)
+            if obstacles is not None and _hits(obstacles, local @ R.T + P):
+                steps[:] = 0
+                local = hf.verts[ci]
+            dk = dist[steps[np.maximum(hf.digit, 0)], np.arange(dist.shape[1])]
+            dk = np.where(hf.digit >= 0, dk, dist[0])
+            gap = float(dk.min()) if np.isfinite(dk).any() else CONTACT_RADIUS
+            coeffs = digit_grasp_coefficients(hf.closures[ci + steps], N_COMPS)
+            best = (score, Grasp(R, P, ci, d, gap, int((dk <= CONTACT_RADIUS).sum()), ok, i0, score,
+                                 ci + steps, coeffs, local))
     return None if best is None else best[1]
+
+
+def _hits(obstacles: cKDTree, pts: np.ndarray) -> bool:
+    """Whether any point is within 3 mm of the obstacle points."""
+    od, _ = obstacles.query(pts, k=1, distance_upper_bound=0.003)
+    return bool(np.isfinite(od).any())
+
+
+def _press(hf: HandFrame, sd: np.ndarray, zmin: np.ndarray, table_z: float) -> np.ndarray:
+    """(5,) steps past the hand's closure at which each digit (DIGITS order) stops: the first
+    where its distal phalanx is ``PRESS_DEPTH`` into the surface, else the last before any of its
+    vertices would go deeper than ``MAX_PENETRATION`` (0 if it never touches).
+
+    sd: (K, 778) signed distance of every vertex to the surface (inf beyond 1 cm), K grid
+    steps from the hand's closure on with all digits closed together; a digit's vertices
+    depend on its own joints only, so each digit's column can be read on its own.
+    """
+    steps = np.zeros(len(DIGITS), int)
+    low = np.inf
+    for di in range(len(DIGITS)):
+        own = hf.digit == di
+        depth = np.where(np.isfinite(sd[:, own]), -sd[:, own], -np.inf).max(axis=1)
+        pad = np.where(np.isfinite(sd[:, own & hf.distal]), sd[:, own & hf.distal], np.inf).min(axis=1)
+        bad = (depth > MAX_PENETRATION) | (zmin < table_z + 0.001)
+        last = (int(np.flatnonzero(bad)[0]) - 1) if bad.any() else len(sd) - 1
+        if last <= 0 or not np.isfinite(pad[:last + 1]).any() or pad[:last + 1].min() > GRASP_CLEARANCE:
+            continue  # never reaches the surface: stays where the hand closed
+        pressed = np.flatnonzero(pad[:last + 1] <= -PRESS_DEPTH)
+        steps[di] = int(pressed[0]) if len(pressed) else last
+    return steps
+
+
+def _digits_at(hf: HandFrame, index: np.ndarray) -> np.ndarray:
+    """(778, 3) local vertices with digit i at grid closure ``index[i]`` and the palm at the smallest."""
+    out = hf.verts[int(index.min())].copy()
+    for di, k in enumerate(index):
+        own = hf.digit == di
+        out[own] = hf.verts[int(k)][own]
+    return out
 

@@ -293,23 +293,33 @@ def _pose_vec(per_joint: dict) -> np.ndarray:
     return p
 
 
-def _grasp_parts():
-    """(fingers, thumb): 45-D axis-angle poses of the closure-1 power grasp."""
-    fingers = {}
+def _digit_grasp_parts() -> dict[str, np.ndarray]:
+    """{digit name: 45-D axis-angle pose of that digit alone at the closure-1 power grasp}."""
+    parts = {}
     for f in FINGERS:
         a = _flexion_axis(f)
-        for j, ang in zip(f.joints, _GRASP_FLEXION[f.name]):
-            fingers[j] = ang * a
+        parts[f.name] = _pose_vec({j: ang * a for j, ang in zip(f.joints, _GRASP_FLEXION[f.name])})
     a = _flexion_axis(THUMB)
     j1, j2, j3 = THUMB.joints
-    thumb = {j1: np.asarray(_GRASP_THUMB_CMC, float),
-             j2: _GRASP_THUMB_FLEXION[0] * a, j3: _GRASP_THUMB_FLEXION[1] * a}
-    return _pose_vec(fingers), _pose_vec(thumb)
+    parts[THUMB.name] = _pose_vec({j1: np.asarray(_GRASP_THUMB_CMC, float),
+                                   j2: _GRASP_THUMB_FLEXION[0] * a, j3: _GRASP_THUMB_FLEXION[1] * a})
+    return parts
+
+
+def _grasp_parts():
+    """(fingers, thumb): 45-D axis-angle poses of the closure-1 power grasp."""
+    parts = _digit_grasp_parts()
+    return sum(parts[f.name] for f in FINGERS), parts[THUMB.name]
 
 
 def _synergies() -> np.ndarray:
-    """(9, 45) hand-designed synergies (not yet orthonormal), most important first."""
+    """(10, 45) hand-designed synergies (not yet orthonormal), most important first.
+
+    Rows 0, 1, 2, 7 and 9 span every pose that closes each digit by its own amount along the
+    power grasp (:func:`digit_grasp_coefficients`), so such poses are exact in 24 components.
+    """
     grasp_f, grasp_t = _grasp_parts()
+    part = _digit_grasp_parts()
     rows = [grasp_f, grasp_t]
     flex = {f.name: _flexion_axis(f) for f in FINGERS}
     by_name = {f.name: f for f in FINGERS}
@@ -321,8 +331,11 @@ def _synergies() -> np.ndarray:
                 out[j] = wf * wj * flex[name]
         return _pose_vec(out)
 
+    def grasp_mix(weights_per_finger):  # the fingers' grasp poses, weighted
+        return sum(w * part[name] for name, w in weights_per_finger.items())
+
     # 2: differential flexion, index closes while pinky opens
-    rows.append(fingers({"index": 1.0, "middle": 1 / 3, "ring": -1 / 3, "pinky": -1.0}, (1, 1, 1)))
+    rows.append(grasp_mix({"index": 1.0, "middle": 1 / 3, "ring": -1 / 3, "pinky": -1.0}))
     # 3: abduction / spread (rotations about the palm normal), thumb moves radially
     up = np.array([0.0, 1.0, 0.0])
     spread = {1: -1.0 * up, 4: -0.2 * up, 10: 0.5 * up, 7: 1.0 * up, 13: -0.8 * up}
@@ -335,25 +348,84 @@ def _synergies() -> np.ndarray:
     # 6: thumb axial rotation (pronation) at the CMC
     rows.append(_pose_vec({13: THUMB.d}))
     # 7: ulnar vs radial fingers (ring/pinky close, index/middle open)
-    rows.append(fingers({"index": -1.0, "middle": -1.0, "ring": 1.0, "pinky": 1.0}, (1, 0.7, 0.4)))
+    rows.append(grasp_mix({"index": -1.0, "middle": -1.0, "ring": 1.0, "pinky": 1.0}))
     # 8: PIP vs DIP
     rows.append(fingers({n: 1.0 for n in by_name}, (0.0, 1.0, -1.0)))
+    # 9: middle and ring against index and pinky
+    rows.append(grasp_mix({"index": -1.0, "middle": 1.0, "ring": 1.0, "pinky": -1.0}))
     return np.array(rows)
 
 
-def _orthonormal_basis(rows: np.ndarray, rng) -> np.ndarray:
-    """(45, 45) orthonormal rows: Gram-Schmidt of `rows` (in order), then a seeded completion."""
+#: Norm of every row of ``hands_components``: a PCA coefficient of 1 turns the hand by
+#: PCA_SCALE rad along its row. It sets how far ``hoi perturb``'s pose noise (sigma per
+#: coefficient) moves the hand, calibrated against the paper's GRAB-R rows (docs/formats.md,
+#: "Calibration of the synthetic data"); the ground-truth poses do not depend on it.
+PCA_SCALE = 0.4425
+#: The thumb's rows (1: opposition, 5: pinch, 6: axial rotation) are this much longer than the
+#: others: pose noise moves the thumb more, as it does the real MANO hand (calibrated with
+#: PCA_SCALE: it sets how much more the vertices move than the joints, docs/formats.md).
+THUMB_ROW_GAIN = 2.0
+_THUMB_ROWS = (1, 5, 6)
+
+
+def pca_row_norms() -> np.ndarray:
+    """(45,) norm of each row of ``hands_components``: PCA_SCALE, the thumb's rows THUMB_ROW_GAIN x."""
+    norms = np.full(45, PCA_SCALE)
+    norms[list(_THUMB_ROWS)] *= THUMB_ROW_GAIN
+    return norms
+
+
+@functools.lru_cache(maxsize=1)
+def _designed_rows() -> np.ndarray:
+    """(10, 45) orthonormal rows: Gram-Schmidt of :func:`_synergies` in order, each keeping its sign."""
+    rows = _synergies()
     q, _ = np.linalg.qr(rows.T)
-    q *= np.sign((q * rows.T).sum(0))  # keep each synergy's sign
-    g = rng.normal(size=(45, 45 - len(rows)))
-    g -= q @ (q.T @ g)
+    q *= np.sign((q * rows.T).sum(0))
+    q = np.ascontiguousarray(q.T)
+    q.setflags(write=False)
+    return q
+
+
+def _orthonormal_basis(rng) -> np.ndarray:
+    """(45, 45) orthonormal rows: :func:`_designed_rows`, then a seeded completion."""
+    q = _designed_rows()
+    g = rng.normal(size=(45, 45 - len(q)))
+    g -= q.T @ (q @ g)
     qc, _ = np.linalg.qr(g)
-    return np.concatenate([q.T, qc.T])
+    return np.concatenate([q, qc.T])
 
 
 def _mean_pose() -> np.ndarray:
     grasp_f, grasp_t = _grasp_parts()
     return _MEAN_CLOSURE * (grasp_f + grasp_t)
+
+
+def digit_grasp_coefficients(closures, n_comps: int = 24, flat_hand_mean: bool = True) -> np.ndarray:
+    """PCA coefficients (n_comps,) of the power grasp with each digit closed by its own amount.
+
+    closures: (5,) closure of each digit in :data:`hoidata.synth.hand_mesh.DIGITS` order
+        (index, middle, ring, pinky, thumb); 0 = flat, 1 = the power grasp of
+        :func:`grasp_pose_coefficients`. Each digit's joints turn linearly in axis-angle.
+    n_comps, flat_hand_mean: as in :func:`grasp_pose_coefficients`.
+
+    These poses lie in the span of the first 10 rows (seed-independent), so the coefficients
+    reproduce them exactly; with ``n_comps < 10`` only equal closures can be expressed.
+    """
+    closures = np.asarray(closures, float)
+    if closures.shape != (len(DIGITS),):
+        raise ValueError(f"closures must have shape ({len(DIGITS)},), got {closures.shape}")
+    part = _digit_grasp_parts()
+    pose = sum(c * part[dg.name] for c, dg in zip(closures, DIGITS))
+    if not flat_hand_mean:
+        pose = pose - _mean_pose()
+    full = (_designed_rows() @ pose) / pca_row_norms()[:len(_designed_rows())]
+    if n_comps < 2 or (n_comps < len(full) and np.abs(full[n_comps:]).max() > 1e-12):
+        raise ValueError(f"n_comps={n_comps} cannot express these closures (the grasp needs rows 0-1, "
+                         f"unequal closures rows 0-{len(full) - 1})")
+    coeffs = np.zeros(n_comps)
+    m = min(n_comps, len(full))
+    coeffs[:m] = full[:m]
+    return coeffs
 
 
 def grasp_pose_coefficients(closure: float, n_comps: int = 24, flat_hand_mean: bool = True) -> np.ndarray:
@@ -372,14 +444,7 @@ def grasp_pose_coefficients(closure: float, n_comps: int = 24, flat_hand_mean: b
     thumb opposition/flexion), so the result is independent of the seed and
     of the side (the left model mirrors components and poses together).
     """
-    if n_comps < 2:
-        raise ValueError("n_comps must be >= 2 (fingers and thumb live in rows 0 and 1)")
-    grasp_f, grasp_t = _grasp_parts()
-    offset = 0.0 if flat_hand_mean else _MEAN_CLOSURE
-    coeffs = np.zeros(n_comps)
-    coeffs[0] = (closure - offset) * np.linalg.norm(grasp_f)
-    coeffs[1] = (closure - offset) * np.linalg.norm(grasp_t)
-    return coeffs
+    return digit_grasp_coefficients(np.full(len(DIGITS), float(closure)), n_comps, flat_hand_mean)
 
 
 # --------------------------------------------------------------------------
@@ -419,9 +484,9 @@ def build_hand_arrays(side: str = "right", seed: int = 0) -> dict:
     Args:
         side: "right" or "left" (the left hand is the exact mirror x -> -x).
         seed: seeds the pose correctives, the smooth shape directions 6-9, the
-            orthonormal completion of the PCA basis (rows >= 9) and
+            orthonormal completion of the PCA basis (rows >= 10) and
             ``hands_coeffs``.  The template mesh, faces, joints, regressor,
-            skinning weights and the first 9 PCA rows do not depend on it.
+            skinning weights and the first 10 PCA rows do not depend on it.
 
     Returns (metres, float64 unless noted; V = 778, F = 1538):
         v_template (V, 3)       rest vertices (right: fingers +x, palm -y, thumb +z,
@@ -433,7 +498,8 @@ def build_hand_arrays(side: str = "right", seed: int = 0) -> dict:
         weights (V, 16)         LBS weights (rows sum to 1);
         posedirs (V, 3, 135)    pose correctives per (R - I) entry;
         shapedirs (V, 3, 10)    shape directions per beta (see _shape_blendshapes);
-        hands_components (45, 45) orthonormal PCA pose basis (rows), hands_mean (45,),
+        hands_components (45, 45) PCA pose basis: mutually orthogonal rows of norm pca_row_norms(),
+                                hands_mean (45,),
         hands_coeffs (1554, 45) sample coefficients; bs_style 'lbs', bs_type 'lrotmin'.
     """
     if side not in ("right", "left"):
@@ -441,12 +507,13 @@ def build_hand_arrays(side: str = "right", seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
     verts, _, faces, regressor, weights = _right_template()
     joints = regressor @ verts
-    components = _orthonormal_basis(_synergies(), rng)
+    rows = _orthonormal_basis(rng)
     mean = _mean_pose()
-    # samples: grasps of random closure with decreasing noise on the other components
+    # samples: grasps of random closure with decreasing noise on the other components (in
+    # radians along the unit rows, then in the file's units: rows of norm pca_row_norms())
     closure = rng.uniform(0.0, 1.0, size=1554)
     coeffs = rng.normal(size=(1554, 45)) * (0.8 * 0.9 ** np.arange(45))
-    coeffs[:, :2] += closure[:, None] * np.array(grasp_pose_coefficients(1.0, 2)) - components[:2] @ mean
+    coeffs[:, :2] += closure[:, None] * (rows[:2] @ sum(_grasp_parts())) - rows[:2] @ mean
     arr = {
         "v_template": verts.copy(),
         "f": faces.copy(),
@@ -456,9 +523,9 @@ def build_hand_arrays(side: str = "right", seed: int = 0) -> dict:
         "weights": weights.copy(),
         "posedirs": _pose_blendshapes(verts, weights, joints, rng),
         "shapedirs": _shape_blendshapes(verts, weights, joints, rng),
-        "hands_components": components,
+        "hands_components": pca_row_norms()[:, None] * rows,
         "hands_mean": mean,
-        "hands_coeffs": coeffs,
+        "hands_coeffs": coeffs / pca_row_norms(),
         "bs_style": "lbs",
         "bs_type": "lrotmin",
     }
