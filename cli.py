@@ -881,6 +881,9 @@ def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterati
 @click.option("--iterations", default=200, show_default=True, type=click.IntRange(1, 100000),
               help="Post-optimisation iterations per clip.")
 @click.option("--smoke", is_flag=True, help="Label the table as a smoke run (tiny model, tiny data).")
+@click.option("--tips", type=click.Choice(["none", "mano", "ho3d"]), default="none", show_default=True,
+              help="Joints of MPJPE and Accel: none = the 16 MANO joints, the paper's (smplx's MANO has no "
+                   "fingertips); mano / ho3d add the five tips as hoi eval --tips does.")
 @click.option("--keep-views", is_flag=True,
               help="Write the report's views into STORE (per task a perturbed view, one prediction per baseline "
                    "and two per checkpoint: 30 views for Table 1 with one checkpoint, each about as large as "
@@ -888,7 +891,7 @@ def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterati
                    "in a scratch store in the temp folder (TMPDIR) and removed, and STORE is only read.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 @quiet_option("No progress bar and no progress sentences (the table still prints).")
-def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations, smoke, keep_views, as_json):
+def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations, smoke, tips, keep_views, as_json):
     """Regenerate the layout of the paper's Table 1, 3, 4 or 5 on STORE: the seeded perturbed
     views, baselines and refined predictions it needs are made in a scratch store (a copy of
     the split's clean arrays, removed at the end; STORE may be an fsspec URL) unless
@@ -901,7 +904,8 @@ def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations
     from pipelines.report import report
 
     res = report(store, table=int(table), checkpoints=list(checkpoints), split=split, seed=seed,
-                 frames_sample=frames_sample, post_opt_iterations=iterations, smoke=smoke, keep_views=keep_views)
+                 frames_sample=frames_sample, post_opt_iterations=iterations, smoke=smoke, keep_views=keep_views,
+                 tips=tips)
     if as_json:
         click.echo(json.dumps([{"title": t["title"], "rows": {t["labels"].get(v, v): m for v, m in
                                                                t["result"]["views"].items()}} for t in res["tasks"]],

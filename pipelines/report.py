@@ -279,8 +279,12 @@ def _steps(tasks: list, table: int, checkpoints: list) -> int:
 
 def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | None = None, split: str = "test",
            seed: int = 0, frames_sample: int | None = None, post_opt_iterations: int = 200,
-           smoke: bool = False, keep_views: bool = False) -> dict:
+           smoke: bool = False, keep_views: bool = False, tips: str = "none") -> dict:
     """Build one of the paper's tables on ``split`` of the store at ``path``.
+
+    ``tips``: the joints of MPJPE and Accel as in :func:`pipelines.evaluate.evaluate_store`; the
+    default ``none`` (the 16 MANO joints) is the paper's: it builds its hands with smplx's MANO,
+    whose output has no fingertips (docs/formats.md, "Joints").
 
     Returns ``{"table", "store", "split", "views_kept", "tasks": [{title, labels, result}], "text"}``;
     ``result`` is :func:`pipelines.evaluate.evaluate_store`'s (metrics in mm, cm^3 and %) and
@@ -353,7 +357,7 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
                 logger.info(f"{title}: evaluating {len(views)} view{'s' if len(views) != 1 else ''} on {frames} "
                             f"frames{sample}.")
                 res = evaluate_store(work, split=split, views=views, frames_sample=frames_sample, seed=seed,
-                                     workers=0)
+                                     workers=0, tips=tips)
                 res["store"] = p
                 advance()
                 out["tasks"].append({"title": title, "labels": labels, "result": res})

@@ -118,6 +118,7 @@ def recorded(monkeypatch):
     import pipelines.perturb
     import pipelines.prepare
     import pipelines.refine
+    import pipelines.report
     import pipelines.show
     import pipelines.viewer
 
@@ -148,6 +149,7 @@ def recorded(monkeypatch):
     monkeypatch.setattr(pipelines.prepare, "prepare_ho3d", record("prepare ho3d", {"already_complete": True}))
     monkeypatch.setattr(pipelines.evaluate, "evaluate_store", record("eval", dict(
         split="test", frames_geometric=0, sampled=False, tips="mano", views={})))
+    monkeypatch.setattr(pipelines.report, "report", record("report", {"tasks": [], "text": "t"}))
     monkeypatch.setattr(hstnet.train, "train", record("train", {"out": "r", "step": 0, "best_val_mpjpe_mm": 0.0}))
     return calls
 
@@ -275,6 +277,16 @@ def test_view_is_repeatable_and_takes_comma_lists(recorded, tmp_path):
     r = CliRunner().invoke(cli, ["eval", s, "--quiet", "--view", "perturbed/balanced,"])
     assert r.exit_code == 2 and "empty view name" in r.stderr and len(r.stderr.splitlines()) == 1, r.output
     assert len(recorded["eval"]) == n
+
+
+def test_report_takes_the_papers_joint_set_unless_told(recorded, tmp_path):
+    s = str(tmp_path / "s.zarr")
+    r = CliRunner().invoke(cli, ["report", s, "--quiet"])
+    assert r.exit_code == 0 and recorded["report"][-1]["tips"] == "none", r.output
+    r = CliRunner().invoke(cli, ["report", s, "--quiet", "--tips", "mano"])
+    assert r.exit_code == 0 and recorded["report"][-1]["tips"] == "mano", r.output
+    r = CliRunner().invoke(cli, ["eval", s, "--quiet", "--json"])
+    assert r.exit_code == 0 and recorded["eval"][-1]["tips"] == "mano", r.output
 
 
 def test_old_spelling_through_the_real_command(store):

@@ -85,6 +85,13 @@ def _mpvpe_mm(store_path, view) -> float:
     return float(np.linalg.norm(pv - cv, axis=-1).mean() * 1000)
 
 
+def _mpjpe16_mm(store_path, view) -> float:
+    g = zarr.open_group(str(store_path), mode="r", use_consolidated=False)
+    pj = g[f"test/{view}/hand/joints"][:, :16].astype(np.float64)
+    cj = g["test/hand/joints"][:, :16].astype(np.float64)
+    return float(np.linalg.norm(pj - cj, axis=-1).mean() * 1000)
+
+
 def test_keep_views_writes_the_views_into_the_store(kept):
     k, res = kept
     g = zarr.open_group(str(k), mode="r", use_consolidated=False)
@@ -96,6 +103,9 @@ def test_keep_views_writes_the_views_into_the_store(kept):
     # the numbers are those of the views as stored (plain zarr reads, numpy)
     assert views[TASK]["mpvpe_mm"] == pytest.approx(_mpvpe_mm(k, TASK), rel=1e-9)
     assert views[PRED]["mpvpe_mm"] == pytest.approx(_mpvpe_mm(k, PRED), rel=1e-9)
+    # MPJPE over the 16 MANO joints by default, the paper's joint set
+    assert res["tasks"][0]["result"]["tips"]["convention"] == "none"
+    assert views[TASK]["mpjpe_mm"] == pytest.approx(_mpjpe16_mm(k, TASK), rel=1e-6)
     assert views[TASK]["mpvpe_mm"] > views[PRED]["mpvpe_mm"] > 0
     assert res["views_kept"] is True
     assert res["text"].splitlines()[-1] == (f"The report's 3 views (1 perturbed, 2 predictions) are kept in the test "
