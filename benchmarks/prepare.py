@@ -95,12 +95,13 @@ def grab_proportions_root(seed: int, cache: Path, objects: int = 4, per_object: 
     from pipelines.synth import synth_grab
 
     root = cache / f"hoi-bench-grab-proportions-seed{seed}"
-    if (root / "READY").is_file():
+    made_by = f"generator {_generator_digest()}\n"  # a root an older generator wrote is rebuilt
+    if (root / "READY").is_file() and (root / "READY").read_text().endswith(made_by):
         return root
     src = cache / f"hoi-bench-grab-proportions-seed{seed}-motions"
-    if not (src / "READY").is_file():
+    if not ((src / "READY").is_file() and (src / "READY").read_text() == made_by):
         synth_grab(src, subjects=3, sequences_per_subject=4, full_size=True, seed=seed)
-        (src / "READY").write_text("written\n")
+        (src / "READY").write_text(made_by)
     sources: dict[str, list[tuple[int, Path]]] = {}
     for f in sorted((src / "grab").glob("s*/*.npz")):
         with np.load(f) as d:
@@ -135,8 +136,20 @@ def grab_proportions_root(seed: int, cache: Path, objects: int = 4, per_object: 
             write_npz(out, data)
             total += n
     (root / "READY").write_text(f"{len(chosen)} objects ({', '.join(chosen)}), {per_object} sequences each, "
-                                f"{total:,} source frames\n")
+                                f"{total:,} source frames\n{made_by}")
     return root
+
+
+def _generator_digest() -> str:
+    """sha256 (16 hex digits) of the synthetic generator's source files."""
+    import hashlib
+
+    import hoidata.synth
+
+    h = hashlib.sha256()
+    for f in sorted(Path(hoidata.synth.__file__).parent.glob("*.py")):
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def print_account(timings: list, t0: float, t1: float, workers: int) -> None:
@@ -245,14 +258,20 @@ def main() -> None:
     if args.grab_proportions:
         t0 = time.perf_counter()
         root = grab_proportions_root(args.seed, Path(args.root or tempfile.gettempdir()))
-        print(f"GRAB-proportions root ({time.perf_counter() - t0:.0f} s): {root}: {(root / 'READY').read_text().strip()}")
+        print(f"GRAB-proportions root ({time.perf_counter() - t0:.0f} s): {root}: {(root / 'READY').read_text().splitlines()[0]}")
     else:
         root = Path(args.root or os.path.join(tempfile.gettempdir(), "hoi-bench-grab-full"))
-    if not (root / "grab").is_dir():
+    # the default root in the temp folder is rewritten when an older generator wrote it
+    made_by = f"generator {_generator_digest()}\n"
+    stale = args.root is None and not args.grab_proportions and not (
+        (root / "READY").is_file() and (root / "READY").read_text() == made_by)
+    if not (root / "grab").is_dir() or stale:
         from pipelines.synth import synth_grab
 
         t0 = time.perf_counter()
         synth_grab(root, full_size=True, seed=0)
+        if args.root is None:
+            (root / "READY").write_text(made_by)
         print(f"wrote the full-size synthetic root in {time.perf_counter() - t0:.0f} s: {root}")
     files = sorted(str(p) for p in (root / "grab").glob("s*/*.npz"))
     src_bytes = sum(os.path.getsize(f) for f in files)
