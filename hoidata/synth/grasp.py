@@ -173,11 +173,10 @@ class Ray:
 
 
 _DISTAL_PARTS = (2, 3, 5, 6, 8, 9, 11, 12, 14, 15)  # middle and distal phalanges (MANO joint ids)
-_DIGIT_OF_PART = np.array([-1, 0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3, 4, 4, 4])
 MAX_PENETRATION = 0.002
 
 
-def _pick(dist, n_digits, bad, zmin, _sd=None):
+def _pick(dist, n_digits, bad, zmin):
     """First step where two digits touch, else the last step before a penetration/table stop."""
     bad = bad.copy()
     bad[0] = False
@@ -208,14 +207,14 @@ def find_grasp(hf: HandFrame, tree: cKDTree, normals: np.ndarray, ray: Ray, site
     d = ray.d
     up = np.array([0.0, 0.0, 1.0])
     best = None
-    digit = _DIGIT_OF_PART[hf.part]
     distal = np.isin(hf.part, _DISTAL_PARTS)
     centre = tree.data.mean(0)
     reach_r = float(np.linalg.norm(tree.data - centre, axis=1).max()) + 0.01
 
     def sweep(ks, P):
         """Per closure index in ``ks`` at placement (R, P): distances of all vertices to the
-        samples (inf beyond 1 cm), digits touching, too deep or under the table, lowest z."""
+        samples (inf beyond 1 cm), digits touching, too deep or under the table, lowest z, and
+        every vertex's signed distance (K, 778) (inf beyond 1 cm)."""
         later = hf.verts[ks] @ R.T + P  # (K, 778, 3)
         flat = later.reshape(-1, 3)
         dist = np.full(len(flat), np.inf)
@@ -231,7 +230,7 @@ def find_grasp(hf: HandFrame, tree: cKDTree, normals: np.ndarray, ray: Ray, site
         pen = np.where(np.isfinite(sd), -sd, -np.inf).reshape(len(later), -1).max(axis=1)
         zmin = later[:, :, 2].min(axis=1)
         touching = (dist <= GRASP_CLEARANCE) & distal[None, :]
-        n_digits = np.array([len(np.unique(digit[row])) for row in touching])
+        n_digits = np.array([len(np.unique(hf.digit[row])) for row in touching])
         return dist, n_digits, (pen > MAX_PENETRATION) | (zmin < table_z + 0.001), zmin, sd.reshape(len(later), -1)
     for anchor in anchors:
         a_local = hf.palm_centre if anchor == "palm" else hf.pinch
@@ -256,10 +255,10 @@ def find_grasp(hf: HandFrame, tree: cKDTree, normals: np.ndarray, ray: Ray, site
             # close the fingers from the pre-shape: coarse steps, then the last bracket finely
             k_all = np.arange(i0, hf.index(1.0) + 1)
             coarse = k_all[::2]
-            k, n_dig, zk, z0, dk = _pick(*sweep(coarse, P))
+            k, n_dig, zk, z0, dk = _pick(*sweep(coarse, P)[:4])
             if 0 < k < len(coarse) and coarse[k] - coarse[k - 1] > 1:
                 fine = np.arange(coarse[k - 1], min(coarse[k] + 1, len(k_all) + i0))
-                k2, n_dig, zk, _, dk = _pick(*sweep(fine, P))
+                k2, n_dig, zk, _, dk = _pick(*sweep(fine, P)[:4])
                 ci = int(fine[k2])
             else:
                 ci = int(coarse[k])
@@ -304,7 +303,6 @@ def _press(hf: HandFrame, sd: np.ndarray, zmin: np.ndarray, table_z: float) -> n
     depend on its own joints only, so each digit's column can be read on its own.
     """
     steps = np.zeros(len(DIGITS), int)
-    low = np.inf
     for di in range(len(DIGITS)):
         own = hf.digit == di
         depth = np.where(np.isfinite(sd[:, own]), -sd[:, own], -np.inf).max(axis=1)
