@@ -54,7 +54,7 @@ def test_pose_noise_moves_the_hand_by_the_calibrated_amount(views):
 
 
 def test_the_basis_scale_is_what_sets_the_pose_rows(views, store):
-    """The clean hands do not depend on the scale: the coefficients carry 1 / the row norms."""
+    """The stored coefficients carry 1 / the row norms: times the norms they are plausible radians."""
     g = zarr.open_group(str(store), mode="r")["test"]
     hp = g["hand/params/hand_pose"][:]
     norms = pca_row_norms()[:24]
@@ -72,3 +72,26 @@ def test_translation_noise_keeps_part_of_the_contact(views):
     res = evaluate_store(views, split="test", views=["perturbed/t01", "perturbed/r03"], workers=0)
     assert res["views"]["perturbed/t01"]["ciou_pct"] > 10.0
     assert res["views"]["perturbed/r03"]["ciou_pct"] > 12.0
+
+
+def test_the_ground_truth_does_not_depend_on_the_scale(tmp_path, monkeypatch):
+    """Two roots written with different PCA_SCALE: the same axis-angle poses (``fullpose``) and
+    placements, coefficients in proportion to 1 / the row norms."""
+    from hoidata.synth import hand_model
+    from pipelines.synth import synth_grab
+
+    seqs = {}
+    for scale in (PCA_SCALE, 0.3):
+        monkeypatch.setattr(hand_model, "PCA_SCALE", scale)
+        root = tmp_path / f"s{scale}"
+        synth_grab(root, subjects=1, sequences_per_subject=2, seed=0)
+        norms = pca_row_norms()[:24]
+        seqs[scale] = [(dict(np.load(f, allow_pickle=True)), norms) for f in sorted((root / "grab/s1").glob("*.npz"))]
+    assert len(seqs[0.3]) == 2
+    for (a, na), (b, nb) in zip(seqs[PCA_SCALE], seqs[0.3]):
+        for hand in ("rhand", "lhand"):
+            pa, pb = a[hand].item()["params"], b[hand].item()["params"]
+            np.testing.assert_allclose(pa["fullpose"], pb["fullpose"], atol=1e-12)
+            np.testing.assert_allclose(pa["transl"], pb["transl"], atol=1e-7)
+            np.testing.assert_allclose(pa["hand_pose"] * na, pb["hand_pose"] * nb, atol=1e-12)
+            assert not np.allclose(pa["hand_pose"], pb["hand_pose"])
