@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cache import BoundedCache
-from .geometry import to_local
+from .geometry import rotate_rows, to_local
 from .nearest import ObjectIndex, query_nearest, spatial_order  # noqa: F401  (re-exported)
 
 
@@ -55,7 +55,7 @@ def closest_point_features(hand_verts: np.ndarray, rotation: np.ndarray, transla
     _, idx = tree.nearest_frames(local, workers=workers)
     offset_local = tree.data[idx] - local
     # a displacement maps with R alone: (p @ R + t) - (l @ R + t) = (p - l) @ R
-    offset = np.einsum("nvi,nij->nvj", offset_local, R)
+    offset = rotate_rows(offset_local, R)
     return offset.astype(np.float32), idx.astype(np.int32)
 
 

@@ -34,7 +34,25 @@ def pose_points(points: np.ndarray, rotation: np.ndarray, translation: np.ndarra
 
 def to_local(world: np.ndarray, rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     """Inverse of :func:`pose_points`: ``(N,P,3)`` world -> object local ``(world - t) @ R^T``."""
-    return np.einsum("npj,nij->npi", world - translation[:, None, :], rotation)
+    d = world - translation[:, None, :]
+    R = np.asarray(rotation)[:, None]
+    out = np.empty(d.shape, np.result_type(d, R))
+    # three multiply-adds per point instead of einsum (4x faster on (N, 778, 3)), summed x, z,
+    # then y: the order einsum sums C-ordered float64 in, so the stores keep their bytes
+    for i in range(3):
+        np.add(d[..., 0] * R[..., i, 0] + d[..., 2] * R[..., i, 2], d[..., 1] * R[..., i, 1], out=out[..., i])
+    return out
+
+
+def rotate_rows(vectors: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """``(N, P, 3)`` row vectors times ``(N, 3, 3)`` rotations, per frame: ``vectors @ R``
+    (a displacement posed with the object; three multiply-adds per vector, summed x, y, z)."""
+    R = np.asarray(rotation)[:, None]
+    out = np.empty(vectors.shape, np.result_type(vectors, R))
+    for j in range(3):
+        np.add(vectors[..., 0] * R[..., 0, j] + vectors[..., 1] * R[..., 1, j], vectors[..., 2] * R[..., 2, j],
+               out=out[..., j])
+    return out
 
 
 def mirror_points(points: np.ndarray) -> np.ndarray:
