@@ -345,24 +345,46 @@ def read_grab_sequence(path: str | os.PathLike, root: GrabRoot, hands: tuple[str
 def touch_masks(contact: np.ndarray) -> dict[str, np.ndarray]:
     """Per frame, does each hand touch the object? ``contact (T, V_obj)`` int labels -> hand -> (T,) bool.
 
-    A lookup table over the label values: one pass over the (large) array, indexing with
-    the labels themselves when they are non-negative (no temporary arrays).
+    One pass over the (large) array in a compiled loop (numba): per frame, the OR of a
+    lookup table's hand bits over its non-zero labels (most labels are 0, no contact).
     """
     labels = np.asarray(contact)
     if labels.dtype.kind == "f":
         labels = labels.astype(np.int64)
     if not labels.size:
         return {hand: np.zeros(labels.shape[0], bool) for hand in HAND_LABELS}
-    lo, hi = int(labels.min()), int(labels.max())
-    shift = min(lo, 0)
-    idx = labels if shift == 0 else labels - shift
-    # one gather into bit codes (1 = left, 2 = right) and one OR-reduction per frame
-    lut = np.zeros(max(hi, 55) - shift + 1, dtype=np.uint8)
     bits = {"left": 1, "right": 2}
+    lut = np.zeros(max(HAND_LABELS["right"] + HAND_LABELS["left"]) + 1, dtype=np.uint8)
     for hand, ids in HAND_LABELS.items():
-        lut[np.asarray(ids) - shift] |= bits[hand]
-    per_frame = np.bitwise_or.reduce(lut[idx], axis=1)
+        lut[np.asarray(ids)] |= bits[hand]
+    per_frame = _touch_kernel()(labels, lut)
     return {hand: (per_frame & bit) > 0 for hand, bit in bits.items()}
+
+
+_TOUCH = None
+
+
+def _touch_kernel():
+    """The compiled loop of :func:`touch_masks` (built on first use; numba caches it on disk)."""
+    global _TOUCH
+    if _TOUCH is None:
+        from numba import njit
+
+        @njit(cache=True, nogil=True)
+        def frame_bits(labels, lut):  # pragma: no cover - compiled
+            n = lut.shape[0]
+            out = np.zeros(labels.shape[0], np.uint8)
+            for t in range(labels.shape[0]):
+                b = 0
+                for j in range(labels.shape[1]):
+                    v = labels[t, j]
+                    if v != 0 and 0 <= v < n:  # labels past the table (body parts) are no hand
+                        b |= lut[v]
+                out[t] = b
+            return out
+
+        _TOUCH = frame_bits
+    return _TOUCH
 
 
 # --------------------------------------------------------------------------- meshes
