@@ -43,9 +43,19 @@ def _layer(mano_path: str, side: str) -> ManoLayer:
     return ManoLayer(load_mano(mano_path, side), use_pca=True, num_pca_comps=24, flat_hand_mean=True)
 
 
+def _template(path: str, field_name: str) -> np.ndarray:
+    """The subject hand template at ``path``, read once per worker while the file is unchanged
+    (GRAB's 10 subjects each have one per hand, shared by all their sequences)."""
+    try:
+        st = os.stat(path)
+    except OSError:  # load_hand_template words the error
+        return load_hand_template(path, path, field_name)
+    return _read_template(path, field_name, st.st_mtime_ns, st.st_size)
+
+
 @functools.lru_cache(maxsize=64)
-def _template(path: str, source: str, field_name: str) -> np.ndarray:
-    return load_hand_template(path, source, field_name)
+def _read_template(path: str, field_name: str, mtime_ns: int, size: int) -> np.ndarray:
+    return load_hand_template(path, path, field_name)
 
 
 def process_grab_file(task: dict) -> list[HandFrames]:
@@ -55,7 +65,6 @@ def process_grab_file(task: dict) -> list[HandFrames]:
     with span("read"):
         seq = read_grab_sequence(task["file"], root, hands=params.hand_list(), step=params.step)
     out = []
-    src = str(seq.path)
     idx = np.arange(0, seq.n_frames, params.step)
     for hand in params.hand_list():
         h = seq.hands[hand]
@@ -63,7 +72,7 @@ def process_grab_file(task: dict) -> list[HandFrames]:
         sf = idx[keep]
         key = "rhand" if hand == "right" else "lhand"
         with span("read"):
-            tmpl = _template(str(h.vtemp), src, f"{key}.vtemp")
+            tmpl = _template(str(h.vtemp), f"{key}.vtemp")
         meta = {"name": seq.name, "subject": seq.subject, "object_name": seq.object_name,
                 "intent": seq.intent, "hand": hand, "source_fps": seq.framerate, "vtemp": str(h.vtemp)}
         with span("hand frames"):
@@ -120,7 +129,7 @@ def grab_plan(root: str | os.PathLike, mano: str | os.PathLike, params) -> Sourc
     return SourcePlan(
         dataset="grab", root=groot.root, source_layout="grab",
         source=str(Path(root).resolve()), items=items, excluded=excluded, mesh=mesh, task_fn=process_grab_file,
-        template=lambda meta: _template(meta["vtemp"], meta["name"], "vtemp"), pose_dim=24,
+        template=lambda meta: _template(meta["vtemp"], "vtemp"), pose_dim=24,
         param_attrs={"layer": "smplx MANO", "use_pca": True, "num_pca_comps": 24, "flat_hand_mean": True,
                      "betas": "zeros: the subject's template (sequences/v_template) carries the shape",
                      "left": "left-hand frames hold MANO_LEFT parameters; their vertices are mirrored"},
