@@ -64,7 +64,10 @@ class SplitWriter:
                 self._resize(self.total)
             return self.flushed
         lo = max(self.flushed, self.buf_start)
-        self._resize(max(end, self.total if final else end))
+        if final:
+            self._resize(self.total)
+        else:
+            self._reserve(end)
         for name in self.specs:
             parts = self._parts[name]
             if not parts:
@@ -82,6 +85,16 @@ class SplitWriter:
             arr = self._arrays[name]
             if arr.shape[0] != n:
                 arr.resize((n,) + spec.tail)
+
+    def _reserve(self, n: int) -> None:
+        """At least ``n`` rows, growing by doubling: each resize rewrites every array's metadata
+        (~1 ms each), so growing by what each flush needs cost prepare a second per 1,000 of
+        them; the final flush cuts the arrays to the frames written (unwritten chunks are
+        never stored, so the bytes are those of arrays grown exactly)."""
+        have = min(self._arrays[name].shape[0] for name in self.specs)
+        if have < n:
+            want = max(n, 2 * have, 16 * self.chunk)
+            self._resize(-(-want // self.chunk) * self.chunk)
 
 
 #: The per-frame arrays of a prediction view.
