@@ -19,6 +19,7 @@ import os
 import shutil
 import time
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -43,7 +44,7 @@ from hoidata.store_write import write_objects, write_split_tables
 from .framewriter import SplitWriter
 from hoidata.outputs import SYNTHETIC_MARKER, check_store_out, remove_store_debris
 from .ledger import Ledger, remove_all_ledgers, remove_partial_writes
-from .runner import dask_client, keep_large_allocations, run_in_order
+from .runner import dask_client, keep_large_allocations, prestart_workers, run_in_order
 
 
 @dataclass(frozen=True)
@@ -150,6 +151,7 @@ def prepare_grab(root: str | os.PathLike, mano: str | os.PathLike, out: str | os
     if timings is not None:
         spans.start()
     try:
+        prestart_workers(workers, scheduler)  # the workers' imports overlap the plan and the setup
         with spans.span("plan"):
             plan = grab_plan(root, mano, params)
         return run_prepare(plan, out, params=params, workers=workers, scheduler=scheduler, resume=resume,
@@ -177,6 +179,7 @@ def prepare_ho3d(root: str | os.PathLike, mano: str | os.PathLike, models: str |
     """
     params = params or PrepareParams(step=1, hands="right")
     check_store_out(out)  # a refused --out fails before any input is read (run_prepare checks again)
+    prestart_workers(workers, scheduler)
     plan = ho3d_plan(root, mano, models, params, fps=fps)
     return run_prepare(plan, out, params=params, workers=workers, scheduler=scheduler, resume=resume,
                        overwrite=overwrite)
@@ -186,7 +189,8 @@ def prepare_ho3d(root: str | os.PathLike, mano: str | os.PathLike, models: str |
 #: account's category of every span it records (:func:`hoidata.spans.wall_account`).
 WORKER_SPANS = frozenset({"warm-up", "triangulation", "task", "read", "hand frames", "MANO"})
 ACCOUNT_CATEGORIES = {"plan": "startup/warm-up", "cluster start": "startup/warm-up", "warm-up": "startup/warm-up",
-                      "setup": "objects, store setup", "triangulation": "triangulation", "read": "read",
+                      "setup": "objects, store setup", "triangulation": "triangulation",
+                      "triangulation (client)": "triangulation", "read": "read",
                       "MANO": "MANO", "hand frames": "features", "task": "other task work", "write": "write",
                       "finalise": "finalise", "cluster close": "finalise"}
 
@@ -198,22 +202,36 @@ def _run_task(task_fn: Callable[[dict], list[HandFrames]], task: dict) -> list[H
         return task_fn(task)
 
 
+def warm_up() -> None:
+    """Import and compile what a prepare task needs (seconds, once per process): local
+    workers are forked from a server that ran this (``pipelines/worker_preload.py``)."""
+    import smplx  # noqa: F401
+    import torch  # noqa: F401
+
+    from hoidata.grab import touch_masks
+    from hoidata.nearest import warm_walk
+
+    keep_large_allocations()
+    warm_walk()  # the features' compiled nearest-point walk
+    touch_masks(np.zeros((1, 1), np.int8))  # and the contact labels' loop (GRAB's int8)
+
+
 def _warm_worker(_: int) -> bool:
-    """Import and compile what a prepare task needs, once per worker process (the result is unused)."""
+    """:func:`warm_up` on a worker (the result is unused)."""
     with spans.span("warm-up"):
-        import smplx  # noqa: F401
-        import torch  # noqa: F401
-
-        from hoidata.nearest import warm_walk
-
-        keep_large_allocations()
-        warm_walk()  # the features' compiled nearest-point walk
+        warm_up()
     return True
 
 
-def _triangulate(points: np.ndarray):
-    """:func:`hoidata.nearest.delaunay_graph` of an object's points, as a worker task."""
-    with spans.span("triangulation"):
+def _given(value: Any) -> Any:
+    """A value computed in this process, as the result of a task (recomputable where lost)."""
+    return value
+
+
+def _triangulate(points: np.ndarray, span: str = "triangulation"):
+    """:func:`hoidata.nearest.delaunay_graph` of an object's points (a worker task, or in a
+    thread of this process while the cluster starts: ``span`` names it so)."""
+    with spans.span(span):
         return delaunay_graph(points)
 
 
@@ -288,17 +306,7 @@ def _run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePar
             _remove_store(out)
         remove_all_ledgers(out)
         found = False
-    # start the workers now: they import torch and smplx (seconds) while this process
-    # samples the objects and sets the store up, instead of after it
     with ExitStack() as stack:
-        with spans.span("cluster start"):
-            client = stack.enter_context(dask_client(workers, scheduler))
-        if client is not None:
-            if timings is not None:
-                client.run(spans.start)
-            n_workers = max(1, len(client.scheduler_info().get("workers", {})))
-            warm = [client.submit(_warm_worker, k, pure=False, key=f"hoi-warm-{uuid.uuid4().hex[:8]}-{k}")
-                    for k in range(n_workers)]  # held, or dask would drop them unrun
         t_setup = time.time()
         import zarr
 
@@ -364,18 +372,41 @@ def _run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePar
                           "entries": {h: entry_of[(obj, h == "left")] for h in params.hand_list()},
                           "points": {h: np.asarray(points[entry_of[(obj, h == "left")]]) for h in params.hand_list()}})
         todo = list(range(resume_from, len(tasks)))
+        # one triangulation per object for the whole run (hoidata/nearest.py); every sequence task
+        # of the object gets the same result (an object and its mirrored entry share it). This
+        # process starts them in a thread (Qhull releases the GIL) while the cluster starts; the
+        # ones not begun by the time the workers are up are computed first on the workers
+        object_points: dict[str, np.ndarray] = {}
+        for i in todo:
+            object_points.setdefault(tasks[i]["object"], next(iter(tasks[i]["points"].values())))
+        early = {}
+        if workers != 0 or scheduler:
+            pool = stack.enter_context(ThreadPoolExecutor(1, thread_name_prefix="hoi-triangulation"))
+            early = {obj: pool.submit(_triangulate, pts, "triangulation (client)") for obj, pts in object_points.items()}
+        spans.add("setup", t_setup)
+        # the cluster after the store's setup: a local cluster's workers are forked from a
+        # server that has been importing torch and smplx since the command started
+        # (pipelines.runner.prestart_workers), in parallel with the setup
+        with spans.span("cluster start"):
+            client = stack.enter_context(dask_client(workers, scheduler))
+        t_setup = time.time()
         if client is not None:
-            # one triangulation per object for the whole run (hoidata/nearest.py), computed
-            # first on the workers; every sequence task of the object gets the same result
-            # (an object and its mirrored entry share it)
+            if timings is not None:
+                client.run(spans.start)
+            n_workers = max(1, len(client.scheduler_info().get("workers", {})))
+            warm = [client.submit(_warm_worker, k, pure=False, key=f"hoi-warm-{uuid.uuid4().hex[:8]}-{k}")
+                    for k in range(n_workers)]  # held, or dask would drop them unrun
             graphs: dict[str, Any] = {}
-            for i in todo:
-                obj = tasks[i]["object"]
-                if obj not in graphs:
-                    pts = next(iter(tasks[i]["points"].values()))
+            for obj, pts in object_points.items():
+                if early[obj].cancel():
                     graphs[obj] = client.submit(_triangulate, pts, pure=False,
                                                 key=f"hoi-graph-{uuid.uuid4().hex[:8]}-{obj}")
-                tasks[i]["graphs"] = {h: graphs[obj] for h in tasks[i]["points"]}
+                else:  # begun here (done within a second or so), handed over as a task: unlike
+                    # scattered data, a task's result lost with its worker is computed again
+                    graphs[obj] = client.submit(_given, early[obj].result(), pure=False,
+                                                key=f"hoi-graph-{uuid.uuid4().hex[:8]}-{obj}")
+            for i in todo:
+                tasks[i]["graphs"] = {h: graphs[tasks[i]["object"]] for h in tasks[i]["points"]}
 
         spans.add("setup", t_setup)
 

@@ -53,22 +53,66 @@ def keep_large_allocations() -> bool:
         return False
 
 
-@contextmanager
-def _one_malloc_arena() -> Iterator[None]:
-    """Local workers start with ``MALLOC_ARENA_MAX=1`` (dask's ``pre-spawn-environ``).
+#: What the process local workers are forked from imports once (its workers have it
+#: imported then): torch and smplx for MANO, numba and the compiled loops, zarr, scipy.
+WORKER_PRELOAD = ("distributed", "numpy", "scipy.spatial", "torch", "smplx", "numba", "zarr",
+                  "hoidata.grab_plan", "hoidata.ho3d_plan", "pipelines.worker_preload")
 
-    A dask worker runs its tasks in a thread, and glibc gives a thread other than the main
-    one its own arena, whose heaps are at most 64 MB: a larger block (a GRAB file's contact
-    labels, 60-200 MB) is then always a fresh mmap, whatever :func:`keep_large_allocations`
-    says, and every read of a file faults its pages in again (measured on 10 GRAB-proportion
-    files: 1.9 s, 0.4 s of it system time and 230k page faults, in a thread; 0.8 s and none
-    with one arena, as in the main thread). glibc reads the variable when a process starts,
-    so it is set for the workers' spawn (dask also sets it in this process's environment).
+
+@contextmanager
+def _worker_processes() -> Iterator[None]:
+    """How local workers start, for the cluster's lifetime (restarts after a worker death too).
+
+    Forked from a forkserver that imported :data:`WORKER_PRELOAD` once (the first cluster of
+    this process starts it, or :func:`prestart_workers` before): a spawned worker imported
+    torch, smplx, numba and dask itself, ~3 CPU-s per worker, as much as reading a tenth of
+    GRAB on the same cores (docs/benchmarks.md). And with ``MALLOC_ARENA_MAX=1`` (dask's
+    ``pre-spawn-environ``, so the forkserver has it): a dask worker runs its tasks in a
+    thread, and glibc gives a thread other than the main one its own arena, whose heaps are
+    at most 64 MB: a larger block (a GRAB file's contact labels, 60-200 MB) is then always a
+    fresh mmap, whatever :func:`keep_large_allocations` says, and every read of a file faults
+    its pages in again (measured on 10 GRAB-proportion files: 1.9 s, 0.4 s of it system time
+    and 230k page faults, in a thread; 0.8 s and none with one arena, as in the main thread).
+    glibc reads the variable when a process starts.
     """
     import dask
+    from distributed.utils import get_mp_context  # distributed's config defaults first
 
-    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_ARENA_MAX": 1}):
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_ARENA_MAX": 1,
+                          "distributed.worker.multiprocessing-method": "forkserver"}):
+
+        get_mp_context().set_forkserver_preload(list(WORKER_PRELOAD))  # after dask's own choice
         yield
+
+
+def prestart_workers(workers: int | None, scheduler: str | None) -> None:
+    """Start the forkserver of :func:`_worker_processes` now, when a local cluster will run:
+    it imports :data:`WORKER_PRELOAD` (seconds) while this process reads its inputs and sets
+    the store up, so the cluster's workers start at once. With the environment dask gives
+    its workers (``pre-spawn-environ``: one BLAS/OpenMP thread, one malloc arena) and SIGINT
+    blocked (see :func:`_local_cluster`); nothing to do when it runs already."""
+    if scheduler or workers == 0:
+        return
+    import dask
+    from multiprocessing import forkserver
+
+    with _worker_processes():
+        env = {k: os.environ.get(k, str(v))
+               for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items() if v is not None}
+    env.setdefault("PYTHONHASHSEED", "6640")  # as dask's nanny sets it for its workers
+    saved = {k: os.environ.get(k) for k in env}
+    _start_resource_tracker()
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        os.environ.update(env)
+        forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
 
 
 #: Set by the CLI from ``hoi --debug``: dask's and the workers' own logs are shown instead of
@@ -213,31 +257,14 @@ def _guard_ctrl_c() -> Iterator[_CtrlC]:
     guard.check()
 
 
-def _local_cluster(n: int) -> Any:
-    """A LocalCluster of ``n`` single-threaded worker processes whose SIGINT is blocked.
+def _start_resource_tracker() -> None:
+    """Start multiprocessing's resource tracker now, before SIGINT is blocked to start processes.
 
-    Ctrl-C in a terminal signals the whole process group: workers that took it would each
-    print a KeyboardInterrupt traceback. The cluster's event-loop thread is started with
-    SIGINT blocked (a thread inherits its creator's signal mask), so every worker process
-    it spawns, first ones and restarts after a worker death alike, inherits the blocked
-    mask across fork and exec and never sees the signal; this process gets it, closes the
-    cluster and says how to resume. Only the scheduler starts while this thread blocks
-    SIGINT (a fraction of a second); the workers are added after, so a Ctrl-C while they
-    start is acted on at once.
-
-    Everything listens on 127.0.0.1 only, on ports the system picks: no dashboard (it
-    needs bokeh; the scheduler's plain HTTP routes would otherwise take :8787, with a
-    UserWarning when that is in use).
+    The first worker start would start it, and it unblocks SIGINT in the thread that starts
+    it (it blocks, spawns, then unblocks rather than restoring). It prints "leaked semaphore
+    objects" warnings on our stderr when this process ends without closing the cluster (a
+    Ctrl-C during its start); it removes them all the same, so those stay quiet unless DEBUG.
     """
-    from distributed import LocalCluster
-    from distributed.worker_memory import parse_memory_limit
-
-    quiet = logging.CRITICAL + 1
-    # multiprocessing's resource tracker, started by the first worker spawn, unblocks SIGINT
-    # in the thread that starts it (it blocks, spawns, then unblocks rather than restoring):
-    # start it here, outside the window. It prints "leaked semaphore objects" warnings on our
-    # stderr when this process ends without closing the cluster (a Ctrl-C during its start);
-    # it removes them all the same, so those stay quiet unless DEBUG.
     saved = os.environ.get("PYTHONWARNINGS")
     if not DEBUG:
         os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [saved, "ignore:resource_tracker:UserWarning"]))
@@ -248,6 +275,30 @@ def _local_cluster(n: int) -> Any:
             os.environ.pop("PYTHONWARNINGS", None)
         else:
             os.environ["PYTHONWARNINGS"] = saved
+
+
+def _local_cluster(n: int) -> Any:
+    """A LocalCluster of ``n`` single-threaded worker processes whose SIGINT is blocked.
+
+    Ctrl-C in a terminal signals the whole process group: workers that took it would each
+    print a KeyboardInterrupt traceback. The cluster's event-loop thread is started with
+    SIGINT blocked (a thread inherits its creator's signal mask), so the forkserver it
+    starts (:func:`_worker_processes`; or :func:`prestart_workers` did, with SIGINT blocked
+    too) inherits the blocked mask across fork and exec, and so does every worker forked
+    from it, first ones and restarts after a worker death alike: they never see the signal;
+    this process gets it, closes the cluster and says how to resume. Only the scheduler
+    starts while this thread blocks SIGINT (a fraction of a second); the workers are added
+    after, so a Ctrl-C while they start is acted on at once.
+
+    Everything listens on 127.0.0.1 only, on ports the system picks: no dashboard (it
+    needs bokeh; the scheduler's plain HTTP routes would otherwise take :8787, with a
+    UserWarning when that is in use).
+    """
+    from distributed import LocalCluster
+    from distributed.worker_memory import parse_memory_limit
+
+    quiet = logging.CRITICAL + 1
+    _start_resource_tracker()
     blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         cluster = LocalCluster(n_workers=0, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -330,9 +381,8 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     from distributed import Client
 
     n = default_workers() if workers is None else int(workers)
-    with _quiet(), _guard_ctrl_c():
-        with _one_malloc_arena():
-            cluster = _local_cluster(n)
+    with _quiet(), _guard_ctrl_c(), _worker_processes():
+        cluster = _local_cluster(n)
         client = None
         try:
             client = Client(cluster)
