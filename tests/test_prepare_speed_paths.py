@@ -1,0 +1,141 @@
+"""The fast paths prepare reads and computes with, against direct computations: the contact
+labels' compiled loop, the per-frame rotations, the subject template cache, the writer's
+growing arrays, and the forkserver local workers start from (docs/benchmarks.md)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+
+import numpy as np
+import pytest
+import zarr
+from scipy.spatial.transform import Rotation
+
+from hoidata import store as st
+from hoidata.geometry import rotate_rows, to_local
+from hoidata.grab import HAND_LABELS, touch_masks
+from pipelines.framewriter import SplitWriter
+
+
+def _touch_by_sets(labels: np.ndarray) -> dict[str, np.ndarray]:
+    """Per frame, is any label one of the hand's (Python sets, frame by frame)."""
+    return {hand: np.array([bool(set(row.tolist()) & set(ids)) for row in labels], bool)
+            for hand, ids in HAND_LABELS.items()}
+
+
+@pytest.mark.parametrize("dtype", [np.int8, np.int16, np.int64, np.float32])
+def test_touch_masks_equal_a_per_frame_set_test(dtype):
+    rng = np.random.default_rng(3)
+    labels = np.where(rng.random((60, 300)) < 0.02, rng.integers(-5, 127, (60, 300)), 0).astype(dtype)
+    labels[7, 11] = 22   # a right palm label alone in its frame
+    labels[8, 0] = 21    # a left palm label at the first vertex
+    labels[9, -1] = 55   # the last right finger label at the last vertex
+    want = _touch_by_sets(labels.astype(np.int64))
+    got = touch_masks(labels)
+    for hand in HAND_LABELS:
+        np.testing.assert_array_equal(got[hand], want[hand])
+    assert want["right"][[7, 9]].all() and want["left"][8]
+    # a strided view (every 4th frame, as prepare keeps them) reads the same as its copy
+    kept = labels[::4]
+    for hand in HAND_LABELS:
+        np.testing.assert_array_equal(touch_masks(kept)[hand], _touch_by_sets(kept.astype(np.int64))[hand])
+    assert {h: m.shape for h, m in touch_masks(labels[:0]).items()} == {"left": (0,), "right": (0,)}
+
+
+def _frames(n=9, p=50, dtype=np.float64, seed=0):
+    rng = np.random.default_rng(seed)
+    R = Rotation.random(n, random_state=seed).as_matrix().astype(dtype)
+    return rng.normal(size=(n, p, 3)).astype(dtype), R, rng.normal(size=(n, 3)).astype(dtype)
+
+
+def test_rotations_per_frame_equal_matrix_products():
+    x, R, t = _frames()
+    want_local = np.stack([(x[f] - t[f]) @ R[f].T for f in range(len(x))])
+    np.testing.assert_allclose(to_local(x, R, t), want_local, rtol=0, atol=1e-14)
+    want_rot = np.stack([x[f] @ R[f] for f in range(len(x))])
+    np.testing.assert_allclose(rotate_rows(x, R), want_rot, rtol=0, atol=1e-14)
+    x32, R32, t32 = _frames(dtype=np.float32)
+    assert to_local(x32, R32, t32).dtype == np.float32 and rotate_rows(x32, R32).dtype == np.float32
+
+
+@pytest.mark.parametrize("n,p", [(1, 1), (3, 778), (40, 16)])
+def test_rotations_sum_as_einsum_did(n, p):
+    """Stores prepared before these functions replaced einsum keep their bytes: for C-ordered
+    float64 (what prepare passes) the sums are those of numpy's einsum, bit for bit."""
+    x, R, t = _frames(n, p, seed=n + p)
+    assert np.array_equal(to_local(x, R, t), np.einsum("npj,nij->npi", x - t[:, None, :], R))
+    assert np.array_equal(rotate_rows(x, R), np.einsum("nvi,nij->nvj", x, R))
+
+
+def test_a_changed_template_file_is_read_again(tmp_path):
+    import trimesh
+
+    from hoidata.grab_plan import _template
+
+    verts = np.random.default_rng(0).normal(size=(778, 3)) * 0.05
+    faces = np.array([[0, 1, 2], [2, 3, 4]])
+    path = tmp_path / "s1_rhand.ply"
+    trimesh.Trimesh(verts, faces, process=False).export(path)
+    first = _template(str(path), "rhand.vtemp")
+    np.testing.assert_allclose(first, verts, atol=1e-6)
+    assert _template(str(path), "rhand.vtemp") is first  # read once
+    trimesh.Trimesh(verts + 1.0, np.vstack([faces, [[4, 5, 6]]]), process=False).export(path)
+    np.testing.assert_allclose(_template(str(path), "rhand.vtemp"), verts + 1.0, atol=1e-6)
+
+
+def test_writer_grows_by_doubling_and_ends_exact(tmp_path):
+    specs = {k: st.FRAME_SPECS[k] for k in ("hand/verts", "frame/is_left", "features/closest_index")}
+    rng = np.random.default_rng(1)
+    n = 1000
+    data = {"hand/verts": rng.normal(size=(n, 778, 3)).astype(np.float32),
+            "frame/is_left": np.arange(n) >= 700,  # the first chunks all False: not stored
+            "features/closest_index": rng.integers(0, 8000, (n, 778)).astype(np.int32)}
+    small = zarr.open_group(tmp_path / "small.zarr", mode="w")
+    w = SplitWriter(small, specs, 8)
+    shapes = []
+    for a in range(0, n, 37):
+        w.append({k: v[a:a + 37] for k, v in data.items()})
+        w.flush()
+        shapes.append(small["hand/verts"].shape[0])
+    assert len(set(shapes)) <= 4 and max(shapes) >= w.flushed  # a few resizes, never short
+    w.flush(final=True)
+    once = zarr.open_group(tmp_path / "once.zarr", mode="w")
+    w1 = SplitWriter(once, specs, 8)
+    w1.append(data)
+    w1.flush(final=True)
+    for k in specs:
+        assert small[k].shape == once[k].shape == (n,) + specs[k].tail
+        np.testing.assert_array_equal(small[k][:], data[k])
+        a, b = (sorted(p.relative_to(g / k).as_posix() for p in (g / k).rglob("*") if p.is_file())
+                for g in (tmp_path / "small.zarr", tmp_path / "once.zarr"))
+        assert a == b
+        for rel in a:
+            assert (tmp_path / "small.zarr" / k / rel).read_bytes() == (tmp_path / "once.zarr" / k / rel).read_bytes()
+
+
+def _worker_facts() -> dict:
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    return {"ppid": os.getppid(), "torch": "torch" in sys.modules, "smplx": "smplx" in sys.modules,
+            "arena": os.environ.get("MALLOC_ARENA_MAX"), "omp": os.environ.get("OMP_NUM_THREADS"),
+            "sigint_blocked": signal.SIGINT in blocked}
+
+
+def test_local_workers_fork_from_a_server_that_imported_the_stack(monkeypatch):
+    from multiprocessing import forkserver
+
+    from pipelines.runner import dask_client, prestart_workers
+
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    prestart_workers(0, None)  # no cluster will run: nothing is started for it
+    prestart_workers(2, None)
+    assert "OMP_NUM_THREADS" not in os.environ  # the workers' environment is not left here
+    server = forkserver._forkserver._forkserver_pid
+    assert server is not None and os.waitpid(server, os.WNOHANG) == (0, 0)  # running
+    with dask_client(2, None) as client:
+        facts = list(client.run(_worker_facts).values())
+    assert len(facts) == 2
+    for f in facts:
+        assert f == {"ppid": server, "torch": True, "smplx": True, "arena": "1", "omp": "1",
+                     "sigint_blocked": True}, f
