@@ -11,6 +11,9 @@ view (incomplete until every frame of the split is on disk).
 
 from __future__ import annotations
 
+import os
+import uuid
+
 import numpy as np
 
 from hoidata.errors import StoreError
@@ -43,6 +46,7 @@ class SplitWriter:
             for name, spec in specs.items():
                 create_frame_array(group, name, spec, 0, self.chunk)
         self._arrays = {name: group[name] for name in specs}
+        self._files = {name: ChunkFiles.of(arr) for name, arr in self._arrays.items()}
 
     def append(self, arrays: dict[str, np.ndarray]) -> int:
         """Buffer ``n`` frames (every spec'd array, same length); returns their absolute offset."""
@@ -73,7 +77,11 @@ class SplitWriter:
             if not parts:
                 continue
             data = np.concatenate(parts, axis=0)
-            self._arrays[name][lo:end] = data[lo - self.buf_start:end - self.buf_start]
+            block = data[lo - self.buf_start:end - self.buf_start]
+            if self._files[name] is not None and lo % self.chunk == 0:
+                self._files[name].write(lo // self.chunk, block)
+            else:
+                self._arrays[name][lo:end] = block
             rest = data[end - self.buf_start:]
             self._parts[name] = [rest] if len(rest) else []
         self.buf_start = end
@@ -95,6 +103,87 @@ class SplitWriter:
         if have < n:
             want = max(n, 2 * have, 16 * self.chunk)
             self._resize(-(-want // self.chunk) * self.chunk)
+
+
+class ChunkFiles:
+    """Whole chunks of a zarr v3 array in a local store, encoded and written as zarr writes
+    them, without zarr's per-chunk machinery (a fill-value chunk built and copied into, its
+    emptiness tested, an event-loop round trip: twice blosc's own cost; measured in
+    docs/benchmarks.md). Only for the layout the store's per-frame arrays have: a regular
+    grid chunked along the first axis only, default "/" chunk keys, little-endian bytes then
+    blosc; :meth:`of` gives None for anything else, which zarr then writes.
+
+    The bytes are zarr's: the last chunk padded with the fill value, a chunk that is all
+    fill value not stored (an old file of it removed), every file written to a temporary
+    name zarr's own writes use (``<chunk>.<hex>.partial``, which ``--resume`` clears) and
+    renamed into place. Tested file for file against zarr's writes (tests/test_prepare_speed_paths.py).
+    """
+
+    def __init__(self, arr, folder: str, codec):
+        self.arr = arr
+        self.folder = folder
+        self.codec = codec
+        self.chunk_shape = tuple(arr.metadata.chunks)
+        self.dtype = np.dtype(arr.dtype).newbyteorder("<")
+        self.fill = arr.metadata.fill_value
+
+    @classmethod
+    def of(cls, arr) -> "ChunkFiles | None":
+        from numcodecs import Blosc
+        from zarr.codecs import BloscCodec, BytesCodec
+        from zarr.core.chunk_key_encodings import DefaultChunkKeyEncoding
+        from zarr.storage import LocalStore
+
+        meta = arr.metadata
+        store = arr.store_path.store
+        if getattr(meta, "zarr_format", None) != 3 or not isinstance(store, LocalStore):
+            return None
+        codecs = tuple(meta.codecs)
+        endian = getattr(codecs[0], "endian", None) if codecs else None
+        one_byte = np.dtype(arr.dtype).itemsize == 1  # zarr records no byte order for these
+        if (len(codecs) != 2 or not isinstance(codecs[0], BytesCodec)
+                or not (one_byte or (endian is not None and endian.value == "little"))
+                or not isinstance(codecs[1], BloscCodec)
+                or not isinstance(meta.chunk_key_encoding, DefaultChunkKeyEncoding)
+                or meta.chunk_key_encoding.separator != "/" or arr.config.order != "C"
+                or arr.config.write_empty_chunks or tuple(meta.chunks[1:]) != tuple(arr.shape[1:])
+                or np.dtype(arr.dtype).kind not in "biuf"
+                or (np.dtype(arr.dtype).kind == "f" and meta.fill_value == 0)):  # zarr tells -0.0 from 0.0
+            return None
+        b = codecs[1]
+        shuffle = {"noshuffle": Blosc.NOSHUFFLE, "shuffle": Blosc.SHUFFLE, "bitshuffle": Blosc.BITSHUFFLE}
+        codec = Blosc(cname=b.cname.value, clevel=b.clevel, shuffle=shuffle[b.shuffle.value],
+                      blocksize=b.blocksize, typesize=b.typesize)
+        return cls(arr, os.path.join(str(store.root), arr.store_path.path), codec)
+
+    def _empty(self, block: np.ndarray) -> bool:
+        """All fill value, as zarr tests it (NaN equal to NaN)."""
+        if self.dtype.kind == "f" and np.isnan(self.fill):
+            return bool(np.isnan(block).all())
+        return bool((block == self.fill).all())
+
+    def write(self, first_chunk: int, rows: np.ndarray) -> None:
+        """Write ``rows`` (frames from chunk ``first_chunk`` on; whole chunks but the last)."""
+        n = self.chunk_shape[0]
+        rows = np.asarray(rows, self.dtype)
+        for k in range(0, len(rows), n):
+            block = rows[k:k + n]
+            if len(block) < n:  # the last chunk, padded as zarr pads it
+                full = np.full(self.chunk_shape, self.fill, self.dtype)
+                full[:len(block)] = block
+                block = full
+            key = self.arr.metadata.encode_chunk_key((first_chunk + k // n,) + (0,) * (block.ndim - 1))
+            path = os.path.join(self.folder, key)
+            if self._empty(block):
+                if os.path.exists(path):
+                    os.remove(path)
+                continue
+            data = self.codec.encode(np.ascontiguousarray(block))
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            tmp = f"{path}.{uuid.uuid4().hex}.partial"
+            with open(tmp, "wb") as f:
+                f.write(data)
+            os.replace(tmp, path)
 
 
 #: The per-frame arrays of a prediction view.

@@ -139,3 +139,47 @@ def test_local_workers_fork_from_a_server_that_imported_the_stack(monkeypatch):
     for f in facts:
         assert f == {"ppid": server, "torch": True, "smplx": True, "arena": "1", "omp": "1",
                      "sigint_blocked": True}, f
+
+
+def _files(folder) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_chunk_files_are_the_files_zarr_writes(tmp_path):
+    """SplitWriter writes whole chunks itself (ChunkFiles): every file, the padded last chunk
+    and the all-fill chunks zarr leaves out included, equals what zarr writes for the data."""
+    from pipelines.framewriter import ChunkFiles
+
+    names = ("hand/verts", "frame/is_left", "features/closest_index", "hand/params/hand_pose", "object/rotation")
+    specs = {k: st.FRAME_SPECS[k] for k in names}
+    rng = np.random.default_rng(2)
+    n = 8 * 5 + 3  # five whole chunks of 8 and a last one of 3
+    data = {"hand/verts": rng.normal(size=(n, 778, 3)).astype(np.float32),
+            "frame/is_left": np.arange(n) >= 20,
+            "features/closest_index": rng.integers(0, 8000, (n, 778)).astype(np.int32),
+            "hand/params/hand_pose": rng.normal(size=(n, 24)),
+            "object/rotation": rng.normal(size=(n, 3, 3)).astype(np.float32)}
+    data["hand/verts"][8:16] = np.nan  # a chunk of fill values: not stored
+    data["features/closest_index"][16:24] = -1
+    mine = zarr.open_group(tmp_path / "mine.zarr", mode="w")
+    w = SplitWriter(mine, specs, 8)
+    assert all(isinstance(w._files[k], ChunkFiles) for k in names)
+    w.append(data)
+    w.flush()
+    w.flush(final=True)
+    theirs = zarr.open_group(tmp_path / "zarr.zarr", mode="w")
+    for k, spec in specs.items():
+        st.create_frame_array(theirs, k, spec, n, 8)[:] = data[k]
+    for k in names:
+        a, b = _files(tmp_path / "mine.zarr" / k), _files(tmp_path / "zarr.zarr" / k)
+        assert sorted(a) == sorted(b), k
+        assert a == b, k
+    assert "c/1/0/0" not in _files(tmp_path / "mine.zarr" / "hand/verts")
+    assert "c/0" not in _files(tmp_path / "mine.zarr" / "frame/is_left")
+    # a chunk that is now all fill value loses the file an earlier write left there
+    cf = ChunkFiles.of(mine["hand/verts"])
+    cf.write(0, np.full((8, 778, 3), np.nan, np.float32))
+    assert "c/0/0/0" not in _files(tmp_path / "mine.zarr" / "hand/verts")
+    assert not any(p.name.endswith(".partial") for p in (tmp_path / "mine.zarr").rglob("*"))
+    # not a local store, or not the store's layout: zarr writes
+    assert ChunkFiles.of(zarr.open_group("memory://cf.zarr", mode="w").create_array("x", shape=(4,), dtype="f4")) is None
