@@ -182,7 +182,10 @@ def stages(root: Path, files: list[Path]) -> dict:
 
     import torch
 
+    from pipelines.prepare import warm_up
+
     torch.set_num_threads(1)
+    warm_up()  # the compiled loops loaded before the clock, as prepare's workers have them
     g = GrabRoot(root, root, "root")
     layer = ManoLayer(load_mano(root / "mano", "right"))
     t = {"read": 0.0, "mano": 0.0, "features": 0.0, "write": 0.0, "triangulate": 0.0, "features_kd": 0.0}
