@@ -62,7 +62,7 @@ def test_worker_killed_mid_task_is_retried(fork, grab_root, store, tmp_path):
             time.sleep(0.1)  # well inside the task (a file takes ~0.3-1 s)
             os.kill(pids[victim], signal.SIGKILL)
             killed.append(busy[victim][0])
-            time.sleep(1.0)
+            time.sleep(0.2)  # the loop waits out the restart (client.run fails meanwhile)
         runner.join(timeout=400)
         run = box["run"]
         assert run.rc == 0, run.stderr[-3000:]
