@@ -15,6 +15,7 @@ writes it. A run of only some of its tests checks nothing.
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -35,7 +36,14 @@ GUARD_TITLES = [("dask", "Errors and interrupts on a dask cluster"),
                 ("limits and messages", "Resource limits and messages that name the file")]
 
 
+#: A damaged chunk's byte counts in a message: they follow how well the synthetic data compresses,
+#: which differs in the last bits of its floats between CPUs' vector units, so the page says
+#: ``<stored>`` and ``<declared>`` (the tests check the messages themselves).
+_CHUNK_BYTES = re.compile(r"\d+ bytes stored, its blosc header says \d+")
+
+
 def _code(text: str) -> str:
+    text = _CHUNK_BYTES.sub("<stored> bytes stored, its blosc header says <declared>", text)
     return "`" + text.replace("`", "'").replace("|", "\\|") + "`"
 
 
@@ -62,7 +70,9 @@ def render(record: dict) -> str:
         "What `tests/reliability/` proves on every `make test` (the tests are marked `slow`; the",
         "README's test command runs them). This page is rendered from what those tests recorded,",
         "and a test fails when it differs from what the current code produces. Regenerate it with",
-        "`python tests/reliability/make_doc.py`.",
+        "`python tests/reliability/make_doc.py`. `<stored>` and `<declared>` stand for a damaged",
+        "chunk's byte counts (stored, and what its blosc header declares): they follow how well the",
+        "synthetic data compresses, which differs in the last bits between CPUs.",
         "",
         "## Kills",
         "",
