@@ -383,6 +383,8 @@ def _run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePar
         if workers != 0 or scheduler:
             pool = stack.enter_context(ThreadPoolExecutor(1, thread_name_prefix="hoi-triangulation"))
             early = {obj: pool.submit(_triangulate, pts, "triangulation (client)") for obj, pts in object_points.items()}
+            # on an error or a Ctrl-C, the pool's exit waits for the one running, not for the rest
+            stack.callback(lambda: [f.cancel() for f in early.values()])
         spans.add("setup", t_setup)
         # the cluster after the store's setup: a local cluster's workers are forked from a
         # server that has been importing torch and smplx since the command started

@@ -183,3 +183,32 @@ def test_chunk_files_are_the_files_zarr_writes(tmp_path):
     assert not any(p.name.endswith(".partial") for p in (tmp_path / "mine.zarr").rglob("*"))
     # not a local store, or not the store's layout: zarr writes
     assert ChunkFiles.of(zarr.open_group("memory://cf.zarr", mode="w").create_array("x", shape=(4,), dtype="f4")) is None
+
+
+def test_a_failed_cluster_start_waits_for_one_triangulation_only(grab_root, mano_dir, tmp_path, monkeypatch):
+    """The objects' triangulations start in a thread while the cluster starts; when the start
+    fails (or Ctrl-C), the command ends after the one running, not after all of them."""
+    import threading
+    import time
+
+    import pipelines.prepare as pp
+
+    started, gate = [], threading.Event()
+
+    def triangulate(points, span="triangulation"):
+        started.append(span)
+        gate.wait(5)  # the first one runs until the cluster start has failed
+        return None
+
+    def no_cluster(workers, scheduler):
+        raise RuntimeError("no cluster here")
+
+    monkeypatch.setattr(pp, "_triangulate", triangulate)
+    monkeypatch.setattr(pp, "dask_client", no_cluster)
+    timer = threading.Timer(0.5, gate.set)
+    timer.start()
+    with pytest.raises(RuntimeError, match="no cluster here"):
+        pp.prepare_grab(grab_root, mano_dir, tmp_path / "s.zarr", workers=2)
+    timer.cancel()
+    objects = {p.name.split("_", 1)[0] for p in (grab_root / "grab").glob("s*/*.npz")}
+    assert len(objects) >= 3 and started == ["triangulation (client)"]
