@@ -115,6 +115,33 @@ def check_store_out(out: str | os.PathLike, *, option: str = "--out") -> str:
     return "empty"
 
 
+def remove_store_folder(path: str, ignore_errors: bool = False) -> None:
+    """Delete the local store folder ``path``, its root ``zarr.json`` last: a deletion killed
+    half way leaves a folder that is still provably a hoi store (its root attrs), which a later
+    run may remove (:func:`remove_store_debris`) or replace, instead of anonymous debris
+    nothing may touch."""
+    root_meta = os.path.join(path, "zarr.json")
+    try:
+        entries = os.listdir(path)
+    except OSError:
+        if not ignore_errors:
+            raise
+        return
+    for entry in entries:
+        full = os.path.join(path, entry)
+        if full == root_meta:
+            continue
+        if os.path.isdir(full) and not os.path.islink(full):
+            shutil.rmtree(full, ignore_errors=ignore_errors)
+        else:
+            try:
+                os.remove(full)
+            except OSError:
+                if not ignore_errors:
+                    raise
+    shutil.rmtree(path, ignore_errors=ignore_errors)
+
+
 def remove_store_debris(base: str) -> None:
     """Remove what a killed replacement of the store ``base`` left beside it (``BASE.hoi-tmp-XXXXXXXX``
     and ``...-old``), but only folders that are provably hoi's: a hoi store, or one holding nothing
@@ -134,7 +161,7 @@ def remove_store_debris(base: str) -> None:
         if os.path.islink(path) or not os.path.isdir(path):
             continue
         if hoi_store_state(path) == "hoi" or all(_ZARR_PARTIAL.search(e) for e in os.listdir(path)):
-            shutil.rmtree(path, ignore_errors=True)
+            remove_store_folder(path, ignore_errors=True)
 
 
 def is_run_config(path: str | os.PathLike) -> bool:

@@ -16,7 +16,6 @@ import functools
 import hashlib
 import json
 import os
-import shutil
 import time
 import uuid
 from concurrent.futures import ThreadPoolExecutor
@@ -42,7 +41,7 @@ from hoidata import store as st
 from hoidata.store_write import write_objects, write_split_tables
 
 from .framewriter import SplitWriter
-from hoidata.outputs import SYNTHETIC_MARKER, check_store_out, remove_store_debris
+from hoidata.outputs import SYNTHETIC_MARKER, check_store_out, remove_store_debris, remove_store_folder
 from .ledger import Ledger, remove_all_ledgers, remove_partial_writes
 from .runner import dask_client, keep_large_allocations, prestart_workers, run_in_order
 
@@ -108,7 +107,7 @@ def _remove_store(path: str) -> None:
         if fs.exists(paths[0]):
             fs.rm(paths[0], recursive=True)
     elif os.path.exists(path):
-        shutil.rmtree(path)
+        remove_store_folder(path)
 
 
 def _fresh_store(out: str, attributes: dict):
@@ -137,7 +136,7 @@ def _fresh_store(out: str, attributes: dict):
         os.rename(base, old)
     os.rename(tmp, base)
     if old:
-        shutil.rmtree(old, ignore_errors=True)
+        remove_store_folder(old, ignore_errors=True)
     return zarr.open_group(base, mode="r+")
 
 

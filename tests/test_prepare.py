@@ -334,3 +334,32 @@ def test_mano_that_is_not_mano(grab_root, tmp_path):
                                  str(tmp_path / "x.zarr"), "--workers", "0", "--hands", "right"])
     assert r.exit_code != 0 and "MANO_RIGHT.pkl" in r.output and "v_template" in r.output
     assert not (tmp_path / "x.zarr").exists()
+
+
+def test_a_store_deletion_killed_half_way_leaves_a_hoi_store(store, tmp_path, monkeypatch):
+    """The old store a replacement deletes keeps its root zarr.json to the last, so a kill during
+    the deletion leaves debris that is still provably hoi's: the next run removes it."""
+    import shutil as sh
+
+    import hoidata.outputs as outputs
+
+    base = tmp_path / "k.zarr"
+    old = tmp_path / "k.zarr.hoi-tmp-0123abcd-old"
+    sh.copytree(store, old)
+    calls = []
+    real = sh.rmtree
+
+    def killed_after_one(path, *a, **k):
+        calls.append(path)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # the process dies here
+        return real(path, *a, **k)
+
+    monkeypatch.setattr(outputs.shutil, "rmtree", killed_after_one)
+    with pytest.raises(KeyboardInterrupt):
+        outputs.remove_store_folder(str(old))
+    monkeypatch.setattr(outputs.shutil, "rmtree", real)
+    assert old.is_dir() and (old / "zarr.json").is_file() and len(calls) == 2
+    assert outputs.hoi_store_state(str(old)) == "hoi"
+    outputs.remove_store_debris(str(base))
+    assert not old.exists()
