@@ -86,6 +86,8 @@ def test_a_changed_template_file_is_read_again(tmp_path):
 
 
 def test_writer_grows_by_doubling_and_ends_exact(tmp_path):
+    """Many small flushes: a few resizes, never short of what is flushed, and at the end the
+    files zarr writes for the whole data at once."""
     specs = {k: st.FRAME_SPECS[k] for k in ("hand/verts", "frame/is_left", "features/closest_index")}
     rng = np.random.default_rng(1)
     n = 1000
@@ -101,10 +103,9 @@ def test_writer_grows_by_doubling_and_ends_exact(tmp_path):
         shapes.append(small["hand/verts"].shape[0])
     assert len(set(shapes)) <= 4 and max(shapes) >= w.flushed  # a few resizes, never short
     w.flush(final=True)
-    once = zarr.open_group(tmp_path / "once.zarr", mode="w")
-    w1 = SplitWriter(once, specs, 8)
-    w1.append(data)
-    w1.flush(final=True)
+    once = zarr.open_group(tmp_path / "once.zarr", mode="w")  # zarr's own write of the whole data
+    for k, spec in specs.items():
+        st.create_frame_array(once, k, spec, n, 8)[:] = data[k]
     for k in specs:
         assert small[k].shape == once[k].shape == (n,) + specs[k].tail
         np.testing.assert_array_equal(small[k][:], data[k])
@@ -128,7 +129,9 @@ def test_local_workers_fork_from_a_server_that_imported_the_stack(monkeypatch):
     from pipelines.runner import dask_client, prestart_workers
 
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    before = forkserver._forkserver._forkserver_pid
     prestart_workers(0, None)  # no cluster will run: nothing is started for it
+    assert forkserver._forkserver._forkserver_pid == before
     prestart_workers(2, None)
     assert "OMP_NUM_THREADS" not in os.environ  # the workers' environment is not left here
     server = forkserver._forkserver._forkserver_pid
