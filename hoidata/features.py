@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cache import BoundedCache
-from .geometry import rotate_rows, to_local
+from .geometry import to_local
 from .nearest import ObjectIndex, query_nearest, spatial_order  # noqa: F401  (re-exported)
 
 
@@ -48,15 +48,7 @@ def closest_point_features(hand_verts: np.ndarray, rotation: np.ndarray, transla
     offset : (N, V, 3) float32, metres, world frame: nearest posed point minus hand vertex.
     index : (N, V) int32 into the object's points.
     """
-    hv = np.asarray(hand_verts, dtype=np.float64)
-    n, v, _ = hv.shape
-    R = np.asarray(rotation, dtype=np.float64)
-    local = to_local(hv, R, np.asarray(translation, dtype=np.float64))
-    _, idx = tree.nearest_frames(local, workers=workers)
-    offset_local = tree.data[idx] - local
-    # a displacement maps with R alone: (p @ R + t) - (l @ R + t) = (p - l) @ R
-    offset = rotate_rows(offset_local, R)
-    return offset.astype(np.float32), idx.astype(np.int32)
+    return tree.nearest_offsets(np.asarray(hand_verts), rotation, translation, workers=workers)
 
 
 def nearest_point_distance(points_world: np.ndarray, rotation: np.ndarray, translation: np.ndarray,

@@ -329,17 +329,25 @@ def read_grab_sequence(path: str | os.PathLike, root: GrabRoot, hands: tuple[str
     if contact.ndim != 2 or contact.shape[0] != T or contact.dtype.kind not in "biuf":
         raise InputError(src, "contact.object", f"expected integer labels of shape (T={T}, V_obj), "
                                                 f"got {contact.dtype} {tuple(contact.shape)}")
-    kept = contact[::step]
-    if kept.size:
-        if kept.dtype.kind == "f" and not np.all(np.isfinite(kept)):
-            raise InputError(src, "contact.object", "holds NaN or inf (expected integer labels)")
-        lo, hi = kept.min(), kept.max()
-        if lo < 0 or hi > MAX_CONTACT_LABEL:
-            raise InputError(src, "contact.object", f"labels outside 0..{MAX_CONTACT_LABEL} (min {lo}, max {hi}): "
-                                                    "not GRAB contact labels")
-    seq.touches = touch_masks(kept)
+    if contact.dtype.kind == "f" and contact.size and not np.all(np.isfinite(contact[::step])):
+        raise InputError(src, "contact.object", "holds NaN or inf (expected integer labels)")
+    seq.touches, lo, hi = scan_contact(contact, step)
+    if lo is not None and (lo < 0 or hi > MAX_CONTACT_LABEL):
+        raise InputError(src, "contact.object", f"labels outside 0..{MAX_CONTACT_LABEL} (min {lo}, max {hi}): "
+                                                "not GRAB contact labels")
     seq.step = step
     return seq
+
+
+_HAND_BITS = {"left": 1, "right": 2}
+
+
+def _hand_lut() -> np.ndarray:
+    """label -> the hand bits (:data:`_HAND_BITS`) of the hands it is a part of."""
+    lut = np.zeros(max(HAND_LABELS["right"] + HAND_LABELS["left"]) + 1, dtype=np.uint8)
+    for hand, ids in HAND_LABELS.items():
+        lut[np.asarray(ids)] |= _HAND_BITS[hand]
+    return lut
 
 
 def touch_masks(contact: np.ndarray) -> dict[str, np.ndarray]:
@@ -348,43 +356,97 @@ def touch_masks(contact: np.ndarray) -> dict[str, np.ndarray]:
     One pass over the (large) array in a compiled loop (numba): per frame, the OR of a
     lookup table's hand bits over its non-zero labels (most labels are 0, no contact).
     """
+    return scan_contact(contact, 1)[0]
+
+
+def scan_contact(contact: np.ndarray, step: int = 1) -> tuple[dict[str, np.ndarray], Any, Any]:
+    """:func:`touch_masks` of the frames ``0, step, 2*step, ...`` of ``contact (T, V_obj)``, and
+    the smallest and largest label among them (None, None when there are none).
+
+    GRAB's labels are one byte per vertex (60-200 MB per file, nearly all 0): those are
+    read 8 at a time and a word of zeros is skipped whole, one pass for masks and range
+    (the range is that of ``min``/``max``, the masks those of the per-label loop; tested).
+    """
     labels = np.asarray(contact)
-    if labels.dtype.kind == "f":
-        labels = labels.astype(np.int64)
-    if not labels.size:
-        return {hand: np.zeros(labels.shape[0], bool) for hand in HAND_LABELS}
-    bits = {"left": 1, "right": 2}
-    lut = np.zeros(max(HAND_LABELS["right"] + HAND_LABELS["left"]) + 1, dtype=np.uint8)
-    for hand, ids in HAND_LABELS.items():
-        lut[np.asarray(ids)] |= bits[hand]
-    per_frame = _touch_kernel()(labels, lut)
-    return {hand: (per_frame & bit) > 0 for hand, bit in bits.items()}
+    kept = labels[::step]
+    if not kept.size:
+        return {hand: np.zeros(kept.shape[0], bool) for hand in HAND_LABELS}, None, None
+    lut = _hand_lut()
+    if labels.ndim == 2 and labels.dtype.kind in "iu" and labels.dtype.itemsize == 1 and labels.flags.c_contiguous:
+        flat = labels.reshape(-1)
+        words = flat[: flat.size // 8 * 8].view(np.uint64)
+        per_frame, lo, hi = _scan_kernel()(flat, words, labels.shape[1], step, kept.shape[0], lut)
+        lo, hi = labels.dtype.type(lo), labels.dtype.type(hi)
+    else:
+        lo, hi = kept.min(), kept.max()
+        per_frame = _touch_kernel()(kept.astype(np.int64) if kept.dtype.kind == "f" else kept, lut)
+    return {hand: (per_frame & bit) > 0 for hand, bit in _HAND_BITS.items()}, lo, hi
 
 
 _TOUCH = None
 
 
+def _compile_touch():
+    from numba import njit
+
+    @njit(cache=True, nogil=True)
+    def frame_bits(labels, lut):  # pragma: no cover - compiled
+        n = lut.shape[0]
+        out = np.zeros(labels.shape[0], np.uint8)
+        for t in range(labels.shape[0]):
+            b = 0
+            for j in range(labels.shape[1]):
+                v = labels[t, j]
+                if v != 0 and 0 <= v < n:  # labels past the table (body parts) are no hand
+                    b |= lut[v]
+            out[t] = b
+        return out
+
+    @njit(cache=True, nogil=True)
+    def scan_bytes(flat, words, row, step, n_rows, lut):  # pragma: no cover - compiled
+        # rows 0, step, ... of the (T, row) labels ``flat``; ``words``: its bytes 8 at a time
+        n = lut.shape[0]
+        out = np.zeros(n_rows, np.uint8)
+        lo, hi, zero = 1 << 30, -(1 << 30), False
+        for k in range(n_rows):
+            a = k * step * row
+            b = a + row
+            bits = 0
+            i = a
+            while i < b:
+                if i % 8 == 0 and i + 8 <= b and words[i // 8] == 0:
+                    zero = True
+                    i += 8
+                    continue
+                v = np.int64(flat[i])
+                if v == 0:
+                    zero = True
+                else:
+                    lo = min(lo, v)
+                    hi = max(hi, v)
+                    if 0 <= v < n:  # labels past the table (body parts) are no hand
+                        bits |= lut[v]
+                i += 1
+            out[k] = bits
+        if zero:
+            lo, hi = min(lo, 0), max(hi, 0)
+        return out, lo, hi
+
+    return frame_bits, scan_bytes
+
+
 def _touch_kernel():
-    """The compiled loop of :func:`touch_masks` (built on first use; numba caches it on disk)."""
+    """The compiled per-label loop of :func:`scan_contact` (built on first use; numba caches it on disk)."""
     global _TOUCH
     if _TOUCH is None:
-        from numba import njit
+        _TOUCH = _compile_touch()
+    return _TOUCH[0]
 
-        @njit(cache=True, nogil=True)
-        def frame_bits(labels, lut):  # pragma: no cover - compiled
-            n = lut.shape[0]
-            out = np.zeros(labels.shape[0], np.uint8)
-            for t in range(labels.shape[0]):
-                b = 0
-                for j in range(labels.shape[1]):
-                    v = labels[t, j]
-                    if v != 0 and 0 <= v < n:  # labels past the table (body parts) are no hand
-                        b |= lut[v]
-                out[t] = b
-            return out
 
-        _TOUCH = frame_bits
-    return _TOUCH
+def _scan_kernel():
+    """The compiled 8-labels-at-a-time loop of :func:`scan_contact`."""
+    _touch_kernel()
+    return _TOUCH[1]
 
 
 # --------------------------------------------------------------------------- meshes

@@ -30,6 +30,7 @@ import numpy as np
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from .cache import BoundedCache
+from .geometry import rotate_rows, to_local
 
 
 def _spread_bits(x: np.ndarray) -> np.ndarray:
@@ -137,7 +138,57 @@ def _compile():
                 current[v] = c
         return index, dist2
 
-    return walk
+    @njit(cache=True, nogil=True)
+    def walk_offsets(points, indptr, neighbours, world, rotation, translation, start):  # pragma: no cover
+        # walk() on the world points taken into the object's frame, and the nearest point's
+        # offset taken back to the world, in one pass: the arithmetic, in its order, of
+        # geometry.to_local, then walk(), then geometry.rotate_rows (no FMA: numba keeps
+        # IEEE order without fastmath), so the results are those of the three, bit for bit
+        n_frames, n_verts = world.shape[0], world.shape[1]
+        offset = np.empty((n_frames, n_verts, 3), np.float32)
+        index = np.empty((n_frames, n_verts), np.int32)
+        current = start.copy()
+        for f in range(n_frames):
+            r00, r01, r02 = rotation[f, 0, 0], rotation[f, 0, 1], rotation[f, 0, 2]
+            r10, r11, r12 = rotation[f, 1, 0], rotation[f, 1, 1], rotation[f, 1, 2]
+            r20, r21, r22 = rotation[f, 2, 0], rotation[f, 2, 1], rotation[f, 2, 2]
+            tx, ty, tz = translation[f, 0], translation[f, 1], translation[f, 2]
+            for v in range(n_verts):
+                d0 = np.float64(world[f, v, 0]) - tx
+                d1 = np.float64(world[f, v, 1]) - ty
+                d2 = np.float64(world[f, v, 2]) - tz
+                qx = (d0 * r00 + d2 * r02) + d1 * r01  # to_local: x, z, then y
+                qy = (d0 * r10 + d2 * r12) + d1 * r11
+                qz = (d0 * r20 + d2 * r22) + d1 * r21
+                c = current[v]
+                dx = points[c, 0] - qx
+                dy = points[c, 1] - qy
+                dz = points[c, 2] - qz
+                dc = dx * dx + dy * dy + dz * dz
+                while True:
+                    best, bd = c, dc
+                    for j in range(indptr[c], indptr[c + 1]):
+                        w = neighbours[j]
+                        dx = points[w, 0] - qx
+                        dy = points[w, 1] - qy
+                        dz = points[w, 2] - qz
+                        d = dx * dx + dy * dy + dz * dz
+                        if d < bd or (d == bd and w < best):
+                            best, bd = w, d
+                    if best == c:
+                        break
+                    c, dc = best, bd
+                current[v] = c
+                index[f, v] = c
+                ox = points[c, 0] - qx
+                oy = points[c, 1] - qy
+                oz = points[c, 2] - qz
+                offset[f, v, 0] = np.float32((ox * r00 + oy * r10) + oz * r20)  # rotate_rows: x, y, z
+                offset[f, v, 1] = np.float32((ox * r01 + oy * r11) + oz * r21)
+                offset[f, v, 2] = np.float32((ox * r02 + oy * r12) + oz * r22)
+        return offset, index
+
+    return walk, walk_offsets
 
 
 _WALK = None
@@ -147,15 +198,23 @@ def _walk_kernel():
     global _WALK
     if _WALK is None:
         _WALK = _compile()
-    return _WALK
+    return _WALK[0]
+
+
+def _walk_offsets_kernel():
+    _walk_kernel()
+    return _WALK[1]
 
 
 def warm_walk() -> None:
-    """Compile (or load from numba's cache) the walk now: ~1 s per process, e.g. while a
+    """Compile (or load from numba's cache) the walks now: ~1 s per process, e.g. while a
     dask worker waits for its first task."""
     pts = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]])
-    walk_nearest(pts, (np.array([0, 1, 2, 3, 4, 4]), np.array([1, 0, 0, 0])), np.zeros((2, 1, 3)),
-                 np.zeros(1, np.int64))
+    graph = (np.array([0, 1, 2, 3, 4, 4]), np.array([1, 0, 0, 0]))
+    walk_nearest(pts, graph, np.zeros((2, 1, 3)), np.zeros(1, np.int64))
+    for dtype in (np.float32, np.float64):  # hand vertices come as either
+        walk_offsets(pts, graph, np.zeros((2, 1, 3), dtype), np.tile(np.eye(3), (2, 1, 1)), np.zeros((2, 3)),
+                     np.zeros(1, np.int64))
 
 
 def walk_nearest(points: np.ndarray, graph: tuple[np.ndarray, np.ndarray], queries: np.ndarray,
@@ -171,6 +230,27 @@ def walk_nearest(points: np.ndarray, graph: tuple[np.ndarray, np.ndarray], queri
     index, dist2 = _walk_kernel()(np.ascontiguousarray(points, dtype=np.float64), indptr, neighbours, q,
                                   np.ascontiguousarray(start, dtype=np.int64))
     return np.sqrt(dist2), index
+
+
+def walk_offsets(points: np.ndarray, graph: tuple[np.ndarray, np.ndarray], world: np.ndarray,
+                 rotation: np.ndarray, translation: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`walk_nearest` of ``world (N, V, 3)`` points (float32 or float64, metres) taken into
+    the frame of ``points (P, 3)`` (the object posed by ``rotation (N, 3, 3)``, ``translation
+    (N, 3)``: world = local @ R + t), and each nearest point's offset in the world frame:
+    ``(offset (N, V, 3) float32, nearest posed point minus world point; index (N, V) int32)``.
+
+    One compiled pass, bit for bit what :func:`hoidata.geometry.to_local`, the walk and
+    :func:`hoidata.geometry.rotate_rows` give in three (tested); ``start (V,)`` as for
+    :func:`walk_nearest` (frame 0's local points).
+    """
+    indptr, neighbours = graph
+    world = np.ascontiguousarray(world)
+    if world.dtype not in (np.float32, np.float64):
+        world = world.astype(np.float64)
+    return _walk_offsets_kernel()(np.ascontiguousarray(points, dtype=np.float64), indptr, neighbours, world,
+                                  np.ascontiguousarray(rotation, dtype=np.float64),
+                                  np.ascontiguousarray(translation, dtype=np.float64),
+                                  np.ascontiguousarray(start, dtype=np.int64))
 
 
 class ObjectIndex:
@@ -213,17 +293,43 @@ class ObjectIndex:
             self._graph = shared_delaunay_graph(self.data)
         return self._graph
 
-    def nearest_frames(self, local: np.ndarray, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest point of every vertex of ``local (N, V, 3)`` (the object's frame):
-        ``(distance (N, V) float64 metres, index (N, V) int64)``, exact."""
-        n, v = local.shape[:2]
+    def _walk_graph(self, n: int, v: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The graph to walk for ``n`` frames of ``v`` queries, or None (the KD-tree answers)."""
         self._queries += n * v
         # the walk once the triangulation is paid for: queries so far (this object, this
         # process) make it worth building, or another index already built it
         if not self._graph_tried and (self._queries >= MIN_WALK_QUERIES or self._key() in _GRAPHS):
             _ = self.graph
-        if self._graph is not None and n > 1:
+        return self._graph if n > 1 else None
+
+    def nearest_frames(self, local: np.ndarray, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest point of every vertex of ``local (N, V, 3)`` (the object's frame):
+        ``(distance (N, V) float64 metres, index (N, V) int64)``, exact."""
+        n, v = local.shape[:2]
+        graph = self._walk_graph(n, v)
+        if graph is not None:
             _, start = self.tree.query(local[0], k=1)
-            return walk_nearest(self.data, self.graph, local, start)
+            return walk_nearest(self.data, graph, local, start)
         d, i = query_nearest(self.tree, local.reshape(-1, 3), workers=workers)
         return d.reshape(n, v), i.reshape(n, v)
+
+    def nearest_offsets(self, world: np.ndarray, rotation: np.ndarray, translation: np.ndarray,
+                        workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest posed point of every world point ``world (N, V, 3)`` (metres; the object posed by
+        ``rotation (N, 3, 3)``, ``translation (N, 3)``): ``(offset (N, V, 3) float32, world frame,
+        nearest point minus world point; index (N, V) int32)``, exact. The walk in one pass
+        (:func:`walk_offsets`) where it runs, else the KD-tree on the local points."""
+        n, v = world.shape[:2]
+        R = np.asarray(rotation, dtype=np.float64)
+        t = np.asarray(translation, dtype=np.float64)
+        graph = self._walk_graph(n, v)
+        if graph is not None:
+            first = to_local(np.asarray(world[:1], np.float64), R[:1], t[:1])[0]
+            _, start = self.tree.query(first, k=1)
+            return walk_offsets(self.data, graph, world, R, t, start)
+        local = to_local(np.asarray(world, dtype=np.float64), R, t)
+        _, idx = query_nearest(self.tree, local.reshape(-1, 3), workers=workers)
+        idx = idx.reshape(n, v)
+        # a displacement maps with R alone: (p @ R + t) - (l @ R + t) = (p - l) @ R
+        offset = rotate_rows(self.data[idx] - local, R)
+        return offset.astype(np.float32), idx.astype(np.int32)

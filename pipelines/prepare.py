@@ -397,13 +397,14 @@ def _run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePar
             n_workers = max(1, len(client.scheduler_info().get("workers", {})))
             warm = [client.submit(_warm_worker, k, pure=False, key=f"hoi-warm-{uuid.uuid4().hex[:8]}-{k}")
                     for k in range(n_workers)]  # held, or dask would drop them unrun
-            graphs: dict[str, Any] = {}
-            for obj, pts in object_points.items():
-                if early[obj].cancel():
-                    graphs[obj] = client.submit(_triangulate, pts, pure=False,
-                                                key=f"hoi-graph-{uuid.uuid4().hex[:8]}-{obj}")
-                else:  # begun here (done within a second or so), handed over as a task: unlike
-                    # scattered data, a task's result lost with its worker is computed again
+            # the ones not begun here go to the workers first (cancelled here, all of them before
+            # waiting for the one running: the workers are idle until their first graph)
+            graphs: dict[str, Any] = {
+                obj: client.submit(_triangulate, pts, pure=False, key=f"hoi-graph-{uuid.uuid4().hex[:8]}-{obj}")
+                for obj, pts in object_points.items() if early[obj].cancel()}
+            for obj in object_points:
+                if obj not in graphs:  # begun here (done within a second or so), handed over as a task:
+                    # unlike scattered data, a task's result lost with its worker is computed again
                     graphs[obj] = client.submit(_given, early[obj].result(), pure=False,
                                                 key=f"hoi-graph-{uuid.uuid4().hex[:8]}-{obj}")
             for i in todo:

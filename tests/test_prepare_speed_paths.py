@@ -1,5 +1,5 @@
 """The fast paths prepare reads and computes with, against direct computations: the contact
-labels' compiled loop, the per-frame rotations, the subject template cache, the writer's
+labels' compiled loops, the fused nearest-point walk, the per-frame rotations, the subject template cache, the writer's
 growing arrays, and the forkserver local workers start from (docs/benchmarks.md)."""
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ from scipy.spatial.transform import Rotation
 
 from hoidata import store as st
 from hoidata.geometry import rotate_rows, to_local
-from hoidata.grab import HAND_LABELS, touch_masks
+from hoidata.grab import HAND_LABELS, scan_contact, touch_masks
+from hoidata.nearest import ObjectIndex, delaunay_graph, walk_nearest
 from pipelines.framewriter import SplitWriter
 
 
@@ -42,6 +43,63 @@ def test_touch_masks_equal_a_per_frame_set_test(dtype):
     for hand in HAND_LABELS:
         np.testing.assert_array_equal(touch_masks(kept)[hand], _touch_by_sets(kept.astype(np.int64))[hand])
     assert {h: m.shape for h, m in touch_masks(labels[:0]).items()} == {"left": (0,), "right": (0,)}
+
+
+@pytest.mark.parametrize("dtype", [np.int8, np.uint8, np.int16, np.float64])
+@pytest.mark.parametrize("step", [1, 3, 4])
+def test_contact_scan_gives_min_max_and_masks_of_the_kept_frames(dtype, step):
+    """The 8-labels-at-a-time scan (one-byte labels) against numpy's min/max and the
+    per-frame sets, on rows whose length is no multiple of 8, with labels in the words at
+    the rows' ends, rows of only zeros and rows without any zero."""
+    rng = np.random.default_rng(step)
+    lo_label = -5 if np.dtype(dtype).kind != "u" else 0
+    labels = np.where(rng.random((41, 37)) < 0.05, rng.integers(lo_label, 120, (41, 37)), 0).astype(dtype)
+    labels[0, -1] = 22        # the last byte of a row, in a word shared with the next row
+    labels[step, :] = 41      # a row without any zero
+    labels[2 * step, :] = 0   # a row of zeros
+    for contact in (labels, labels[:, :0], labels[:0]):
+        kept = contact[::step]
+        masks, lo, hi = scan_contact(contact, step)
+        want = _touch_by_sets(kept.astype(np.int64))
+        for hand in HAND_LABELS:
+            np.testing.assert_array_equal(masks[hand], want[hand])
+        if kept.size:
+            assert (lo, hi) == (kept.min(), kept.max()) and type(lo) is type(kept.min())
+        else:
+            assert (lo, hi) == (None, None)
+    # all labels non-zero: the range is that of the labels, not 0
+    assert scan_contact(np.full((3, 9), 7, dtype))[1:] == (7, 7)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_fused_walk_is_to_local_walk_rotate_rows_bit_for_bit(dtype):
+    """:meth:`ObjectIndex.nearest_offsets` (one compiled pass) against the three steps it
+    fuses, and the KD-tree path (no triangulation) against it."""
+    rng = np.random.default_rng(5)
+    pts = rng.normal(size=(1500, 3))
+    pts *= 0.05 / np.linalg.norm(pts, axis=1, keepdims=True)  # a sphere's surface, 5 cm
+    graph = delaunay_graph(pts)
+    n = 60
+    R = Rotation.random(n, random_state=2).as_matrix()
+    t = rng.normal(size=(n, 3)) * 0.1
+    hand = rng.normal(size=(200, 3)) * 0.04 + np.cumsum(rng.normal(size=(n, 1, 3)) * 0.003, axis=0)
+    world = (np.einsum("nvi,nij->nvj", hand, R) + t[:, None]).astype(dtype)
+    offset, index = ObjectIndex(pts, graph=graph).nearest_offsets(world, R, t)
+    local = to_local(world.astype(np.float64), R, t)
+    _, start = ObjectIndex(pts).tree.query(local[0], k=1)
+    _, want_index = walk_nearest(pts, graph, local, start)
+    want_offset = rotate_rows(pts[want_index] - local, R).astype(np.float32)
+    assert offset.dtype == np.float32 and index.dtype == np.int32
+    assert np.array_equal(index, want_index) and offset.tobytes() == want_offset.tobytes()
+    kd = ObjectIndex(pts)
+    kd.use_graph(None)
+    kd_offset, kd_index = kd.nearest_offsets(world, R, t)
+    assert np.array_equal(kd_index, index) and kd_offset.tobytes() == offset.tobytes()
+    # and the offsets are what they say: nearest posed point minus the world point (brute force)
+    posed = np.einsum("pi,nij->npj", pts, R) + t[:, None]
+    d = np.linalg.norm(world.astype(np.float64)[:, :, None] - posed[:, None], axis=-1)
+    np.testing.assert_array_equal(index, d.argmin(axis=2))
+    np.testing.assert_allclose(offset, posed[np.arange(n)[:, None], index] - world, atol=1e-6)
 
 
 def _frames(n=9, p=50, dtype=np.float64, seed=0):
@@ -215,3 +273,36 @@ def test_a_failed_cluster_start_waits_for_one_triangulation_only(grab_root, mano
     timer.cancel()
     objects = {p.name.split("_", 1)[0] for p in (grab_root / "grab").glob("s*/*.npz")}
     assert len(objects) >= 3 and started == ["triangulation (client)"]
+
+
+@pytest.mark.parametrize("bad,where,message", [
+    (-1, "kept", "labels outside 0..1023 (min -1, max 55)"),
+    (2000, "kept", "labels outside 0..1023 (min 0, max 2000)"),
+    (-1, "skipped", None),  # a frame downsampling leaves out is not read as a label
+])
+def test_contact_labels_outside_grabs_range_are_refused_on_the_kept_frames(grab_root, tmp_path, bad, where,
+                                                                            message):
+    import shutil
+
+    from hoidata.errors import InputError
+    from hoidata.grab import GrabRoot, load_npz, read_grab_sequence
+    from hoidata.synth.files import write_npz
+
+    src = sorted((grab_root / "grab").glob("s*/*.npz"))[0]
+    root = tmp_path / "root"
+    shutil.copytree(grab_root / "tools", root / "tools")
+    d = load_npz(src)
+    contact = np.array(d["contact"]["object"], np.int16 if bad > 127 else np.int8)
+    contact[0, 3] = 55
+    contact[4 if where == "kept" else 5, 7] = bad
+    d["contact"] = {**d["contact"], "object": contact}
+    out = root / "grab" / src.parent.name / src.name
+    out.parent.mkdir(parents=True)
+    write_npz(out, d)
+    groot = GrabRoot(root, root, "root")
+    if message is None:
+        assert read_grab_sequence(out, groot, step=4).touches["right"][0]
+        return
+    with pytest.raises(InputError) as err:
+        read_grab_sequence(out, groot, step=4)
+    assert err.value.field == "contact.object" and message in err.value.message
