@@ -49,7 +49,10 @@ class SplitWriter:
         self._files = {name: ChunkFiles.of(arr) for name, arr in self._arrays.items()}
 
     def append(self, arrays: dict[str, np.ndarray]) -> int:
-        """Buffer ``n`` frames (every spec'd array, same length); returns their absolute offset."""
+        """Buffer ``n`` frames (every spec'd array, same length); returns their absolute offset.
+
+        The arrays are kept, not copied, until their frames are written: they must not change
+        after this call."""
         lengths = {len(arrays[name]) for name in self.specs}
         if len(lengths) != 1:
             raise ValueError(f"arrays of different lengths: {sorted(lengths)}")
@@ -72,18 +75,20 @@ class SplitWriter:
             self._resize(self.total)
         else:
             self._reserve(end)
+        a, b = lo - self.buf_start, end - self.buf_start  # the rows to write, of the buffered ones
         for name in self.specs:
             parts = self._parts[name]
             if not parts:
                 continue
-            data = np.concatenate(parts, axis=0)
-            block = data[lo - self.buf_start:end - self.buf_start]
-            if self._files[name] is not None and lo % self.chunk == 0:
-                self._files[name].write(lo // self.chunk, block)
+            files = self._files[name]
+            if files is not None and lo % self.chunk == 0:
+                # chunk by chunk from the parts: a chunk inside one part is a view of it, so
+                # the frames are not copied into one array first (a pass over all the data)
+                for k in range(a, b, self.chunk):
+                    files.write_chunk((lo + k - a) // self.chunk, _rows(parts, k, min(k + self.chunk, b)))
             else:
-                self._arrays[name][lo:end] = block
-            rest = data[end - self.buf_start:]
-            self._parts[name] = [rest] if len(rest) else []
+                self._arrays[name][lo:end] = _rows(parts, a, b)
+            self._parts[name] = _rest(parts, b)
         self.buf_start = end
         self.flushed = end
         return self.flushed
@@ -103,6 +108,29 @@ class SplitWriter:
         if have < n:
             want = max(n, 2 * have, 16 * self.chunk)
             self._resize(-(-want // self.chunk) * self.chunk)
+
+
+def _rows(parts: list[np.ndarray], a: int, b: int) -> np.ndarray:
+    """Rows ``a..b-1`` of the concatenation of ``parts``: a view where one part holds them all."""
+    pieces, at = [], 0
+    for p in parts:
+        lo, hi = max(a, at), min(b, at + len(p))
+        if lo < hi:
+            pieces.append(p[lo - at:hi - at])
+        at += len(p)
+        if at >= b:
+            break
+    return pieces[0] if len(pieces) == 1 else np.concatenate(pieces, axis=0)
+
+
+def _rest(parts: list[np.ndarray], b: int) -> list[np.ndarray]:
+    """The parts' rows from ``b`` on (views)."""
+    out, at = [], 0
+    for p in parts:
+        if at + len(p) > b:
+            out.append(p[max(0, b - at):])
+        at += len(p)
+    return out
 
 
 class ChunkFiles:
@@ -126,6 +154,7 @@ class ChunkFiles:
         self.chunk_shape = tuple(arr.metadata.chunks)
         self.dtype = np.dtype(arr.dtype).newbyteorder("<")
         self.fill = arr.metadata.fill_value
+        self._made: set[str] = set()  # chunk folders made by this writer
 
     @classmethod
     def of(cls, arr) -> "ChunkFiles | None":
@@ -157,33 +186,45 @@ class ChunkFiles:
         return cls(arr, os.path.join(str(store.root), arr.store_path.path), codec)
 
     def _empty(self, block: np.ndarray) -> bool:
-        """All fill value, as zarr tests it (NaN equal to NaN)."""
-        if self.dtype.kind == "f" and np.isnan(self.fill):
+        """All fill value, as zarr tests it (NaN equal to NaN); the first value decides
+        nearly every chunk of frames without a pass over the rest."""
+        nan_fill = self.dtype.kind == "f" and np.isnan(self.fill)
+        first = block.flat[0] if block.size else self.fill
+        if not (np.isnan(first) if nan_fill else first == self.fill):
+            return False
+        if nan_fill:
             return bool(np.isnan(block).all())
         return bool((block == self.fill).all())
 
     def write(self, first_chunk: int, rows: np.ndarray) -> None:
         """Write ``rows`` (frames from chunk ``first_chunk`` on; whole chunks but the last)."""
         n = self.chunk_shape[0]
-        rows = np.asarray(rows, self.dtype)
         for k in range(0, len(rows), n):
-            block = rows[k:k + n]
-            if len(block) < n:  # the last chunk, padded as zarr pads it
-                full = np.full(self.chunk_shape, self.fill, self.dtype)
-                full[:len(block)] = block
-                block = full
-            key = self.arr.metadata.encode_chunk_key((first_chunk + k // n,) + (0,) * (block.ndim - 1))
-            path = os.path.join(self.folder, key)
-            if self._empty(block):
-                if os.path.exists(path):
-                    os.remove(path)
-                continue
-            data = self.codec.encode(np.ascontiguousarray(block))
-            os.makedirs(os.path.dirname(path), exist_ok=True)
-            tmp = f"{path}.{uuid.uuid4().hex}.partial"
-            with open(tmp, "wb") as f:
-                f.write(data)
-            os.replace(tmp, path)
+            self.write_chunk(first_chunk + k // n, rows[k:k + n])
+
+    def write_chunk(self, index: int, block: np.ndarray) -> None:
+        """Write chunk ``index`` from ``block`` (its frames: all of them, or the last chunk's)."""
+        n = self.chunk_shape[0]
+        block = np.asarray(block, self.dtype)
+        if len(block) < n:  # the last chunk, padded as zarr pads it
+            full = np.full(self.chunk_shape, self.fill, self.dtype)
+            full[:len(block)] = block
+            block = full
+        key = self.arr.metadata.encode_chunk_key((index,) + (0,) * (block.ndim - 1))
+        path = os.path.join(self.folder, key)
+        if self._empty(block):
+            if os.path.exists(path):
+                os.remove(path)
+            return
+        data = self.codec.encode(np.ascontiguousarray(block))
+        folder = os.path.dirname(path)
+        if folder not in self._made:
+            os.makedirs(folder, exist_ok=True)
+            self._made.add(folder)
+        tmp = f"{path}.{uuid.uuid4().hex}.partial"
+        with open(tmp, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
 
 
 #: The per-frame arrays of a prediction view.

@@ -2,13 +2,21 @@
 resumed run trusts (:class:`Ledger`; ``hoi prepare``, ``perturb`` and ``refine`` use it).
 
 ``STORE.zarr`` has its ledgers at ``STORE.zarr.hoi-ledger*.json`` (beside it, not in
-it, so Zarr never meets an unknown file). Written atomically (temp file ``LEDGER.tmp-<pid>`` + rename) after each step, so a kill
-at any moment leaves either the old or the new ledger, and at worst a temp file of a
-write that never happened. The next writer of the ledger (the only writer of its store)
-removes such temp files, and so does removing the ledger when the command completes: a
-resumed or overwritten run leaves nothing of a killed one behind (and
-:func:`remove_partial_writes` removes the temp files of zarr's killed writes in the store).
-Tests make a run crash between two steps with :func:`inject_failure`.
+it, so Zarr never meets an unknown file). A ledger is JSON lines: the run's line
+(``{"ledger": 2, "params": ..., "flushed": ...}``), then one line per committed step,
+appended and fsynced as the step commits: a step costs the bytes of its own line, where
+rewriting the whole state at every step grew with the run (1,334 GRAB files: ~0.9 MB of
+JSON per step at the end, ~20 s of encoding in all). A kill mid-append leaves a torn
+last line, which is not a step (the next commit rewrites the file without it). Whole
+rewrites (the first line, a resumed run's first commit, object stores, which cannot
+append) are atomic: temp file ``LEDGER.tmp-<pid>`` + rename, so a kill leaves the old or
+the new ledger, and at worst a temp file of a write that never happened. The next writer
+of the ledger (the only writer of its store) removes such temp files, and so does
+removing the ledger when the command completes: a resumed or overwritten run leaves
+nothing of a killed one behind (and :func:`remove_partial_writes` removes the temp files
+of zarr's killed writes in the store). A ledger of the earlier form (one JSON object of
+the whole state) is read as well. Tests make a run crash between two steps with
+:func:`inject_failure`.
 """
 
 from __future__ import annotations
@@ -36,14 +44,65 @@ def ledger_path(store: str | os.PathLike, name: str = LEDGER_NAME) -> str:
     return f"{s}.{name.lstrip('.')}"
 
 
+#: The first line of a ledger of JSON lines names its form.
+_FORM = 2
+
+
+def _parse_ledger(text: str) -> tuple[dict[str, Any] | None, bool]:
+    """A ledger file's text -> (its state, or None when it holds none; whether every line was
+    whole). The state: ``params``, ``done``, ``needs``, ``flushed``, ``records`` (:class:`Ledger`)."""
+    lines = text.split("\n")
+    try:
+        head = json.loads(lines[0])
+    except ValueError:
+        head = None
+    if not (isinstance(head, dict) and head.get("ledger") == _FORM):
+        try:  # the earlier form: the whole state in one object
+            state = json.loads(text)
+        except ValueError:
+            return None, False
+        return (state, True) if isinstance(state, dict) else (None, False)
+    state = {"params": head.get("params"), "done": 0, "needs": [], "flushed": dict(head.get("flushed") or {}),
+             "records": []}
+    whole = True
+    for line in lines[1:]:
+        if not line:
+            continue
+        try:
+            step = json.loads(line)
+            records, needs, flushed = step["records"], step["needs"], step["flushed"]
+        except (ValueError, TypeError, KeyError):  # torn by a kill mid-append: the last line
+            whole = False
+            break
+        state["records"].extend(records)
+        state["needs"].append(needs)
+        state["flushed"].update(flushed)
+        state["done"] += 1
+    return state, whole
+
+
 def read_ledger(store: str | os.PathLike, name: str = LEDGER_NAME) -> dict[str, Any] | None:
-    """The ledger dict, or None when there is none (or it is unreadable)."""
+    """The ledger's state dict, or None when there is none (or it is unreadable)."""
     p = ledger_path(store, name)
     try:
         with fsspec.open(p, "r") as fh:
-            return json.load(fh)
-    except (FileNotFoundError, ValueError):
+            return _parse_ledger(fh.read())[0]
+    except (FileNotFoundError, UnicodeDecodeError):
         return None
+
+
+def _ledger_lines(state: dict[str, Any]) -> str:
+    """The JSON lines of a whole ledger ``state``: the run's line, then a line per step."""
+    by_step: dict[int, list] = {}
+    for r in state["records"]:
+        by_step.setdefault(r["step"], []).append(r)
+    out = [json.dumps({"ledger": _FORM, "params": state["params"], "flushed": state["flushed"]}, sort_keys=True)]
+    out += [_step_line(by_step.get(i, []), need, {}) for i, need in enumerate(state["needs"])]
+    return "\n".join(out) + "\n"
+
+
+def _step_line(records: list, needs: dict, flushed: dict) -> str:
+    return json.dumps({"records": records, "needs": needs, "flushed": flushed}, sort_keys=True)
 
 
 def _local(path: str) -> str:
@@ -61,9 +120,9 @@ def _remove_temps(ledger: str, keep: str | None = None) -> None:
 
 
 def write_ledger(store: str | os.PathLike, data: dict[str, Any], name: str = LEDGER_NAME) -> None:
-    """Atomically replace the ledger with ``data`` (and drop temp files that killed writes left)."""
+    """Atomically replace the ledger with the state ``data`` (and drop temp files that killed writes left)."""
     p = ledger_path(store, name)
-    text = json.dumps(data, sort_keys=True)
+    text = _ledger_lines(data)
     if _is_local(p):
         local = _local(p)
         tmp = f"{local}.tmp-{os.getpid()}"
@@ -138,11 +197,18 @@ class Ledger:
         self.name = name
         self.state: dict[str, Any] | None = None
         self._commits = 0  # of this run (the fault injection counts them)
+        self._in_file = False  # the file holds exactly self.state in JSON lines: a commit appends
 
     def load(self) -> bool:
         """Read the file; False when there is none, or it is unreadable or holds no state of this form."""
-        state = read_ledger(self.store, self.name)
+        p = ledger_path(self.store, self.name)
+        try:
+            with fsspec.open(p, "r") as fh:
+                state, _ = _parse_ledger(fh.read())
+        except (FileNotFoundError, UnicodeDecodeError):
+            state = None
         self.state = state if isinstance(state, dict) and _STATE_KEYS <= state.keys() else None
+        self._in_file = False  # the first commit writes the whole (an earlier form, a torn line, trusted())
         return self.state is not None
 
     def check_params(self, params: Any, what: str) -> None:
@@ -156,6 +222,7 @@ class Ledger:
         """A new run with nothing done (``writers``: the names whose flushed frames are tracked); written."""
         self.state = {"params": params, "done": 0, "needs": [], "flushed": {w: 0 for w in writers}, "records": []}
         write_ledger(self.store, self.state, self.name)
+        self._in_file = _is_local(ledger_path(self.store, self.name))
 
     @property
     def done(self) -> int:
@@ -178,6 +245,7 @@ class Ledger:
         s["needs"] = s["needs"][:first]
         s["records"] = [r for r in s["records"] if r["step"] < first]
         s["done"] = first
+        self._in_file = False  # the file still holds the steps forgotten: the next commit rewrites it
         return first
 
     def commit(self, records: Iterable[dict] = (), needs: dict[str, int] | None = None,
@@ -186,11 +254,21 @@ class Ledger:
         for it (``needs``) and the writers' frames on disk now (``flushed``); written atomically."""
         s = self.state
         step = s["done"]
-        s["records"].extend({**r, "step": step} for r in records)
-        s["needs"].append({w: int(n) for w, n in (needs or {}).items()})
-        s["flushed"].update({w: int(n) for w, n in (flushed or {}).items()})
+        recs = [{**r, "step": step} for r in records]
+        need = {w: int(n) for w, n in (needs or {}).items()}
+        now = {w: int(n) for w, n in (flushed or {}).items()}
+        s["records"].extend(recs)
+        s["needs"].append(need)
+        s["flushed"].update(now)
         s["done"] = step + 1
-        write_ledger(self.store, s, self.name)
+        if self._in_file:
+            with open(_local(ledger_path(self.store, self.name)), "a") as fh:
+                fh.write(_step_line(recs, need, now) + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+        else:
+            write_ledger(self.store, s, self.name)
+            self._in_file = _is_local(ledger_path(self.store, self.name))
         self._commits += 1
         if _fail_after is not None and self._commits >= _fail_after:
             raise RuntimeError("injected failure (test)")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from hoidata.errors import StoreError
@@ -63,3 +64,50 @@ def test_inject_failure_counts_the_commits_of_a_run(tmp_path):
     led.commit()  # outside the block: no failure
     again = Ledger(tmp_path / "s.zarr")
     assert again.load() and again.done == 3
+
+
+def test_a_commit_appends_one_line_and_a_torn_last_line_is_no_step(tmp_path):
+    led = Ledger(tmp_path / "s.zarr")
+    led.begin({"seed": 0}, ["train"])
+    path = tmp_path / "s.zarr.hoi-ledger.json"
+    sizes = [path.stat().st_size]
+    for k in range(3):
+        led.commit([{"k": k, "pad": "x" * 100}], {"train": 10 * (k + 1)}, {"train": 10 * k})
+        sizes.append(path.stat().st_size)
+    growth = np.diff(sizes)
+    assert len(path.read_text().splitlines()) == 4 and growth.max() - growth.min() <= 2  # a line per step
+    # a kill mid-append: the torn line is not a step; the next commit writes the file whole again
+    with open(path, "a") as fh:
+        fh.write('{"records": [{"k": 3')
+    again = Ledger(tmp_path / "s.zarr")
+    assert again.load() and again.done == 3 and again.flushed == {"train": 20}
+    assert [r["k"] for r in again.records] == [0, 1, 2]
+    again.commit([{"k": 3}], {"train": 40}, {"train": 40})
+    third = Ledger(tmp_path / "s.zarr")
+    assert third.load() and third.done == 4 and [r["k"] for r in third.records] == [0, 1, 2, 3]
+    assert third.flushed == {"train": 40} and third.state["needs"][3] == {"train": 40}
+
+
+def test_trusted_steps_are_what_the_file_holds_after_the_next_commit(tmp_path):
+    led = Ledger(tmp_path / "s.zarr")
+    led.begin(None, ["train"])
+    led.commit([{"k": 0}], {"train": 10}, {"train": 10})
+    led.commit([{"k": 1}], {"train": 20}, {"train": 10})  # not flushed: forgotten on resume
+    again = Ledger(tmp_path / "s.zarr")
+    assert again.load() and again.trusted() == 1
+    again.commit([{"k": "1 again"}], {"train": 20}, {"train": 20})
+    third = Ledger(tmp_path / "s.zarr")
+    assert third.load() and third.done == 2 and [r["k"] for r in third.records] == [0, "1 again"]
+    assert [r["step"] for r in third.records] == [0, 1] and third.flushed == {"train": 20}
+
+
+def test_a_ledger_of_the_earlier_form_is_read_and_then_rewritten(tmp_path):
+    path = tmp_path / "s.zarr.hoi-ledger.json"
+    path.write_text(json.dumps({"params": {"seed": 0}, "done": 1, "needs": [{"train": 5}], "flushed": {"train": 5},
+                                "records": [{"k": 0, "step": 0}]}))
+    led = Ledger(tmp_path / "s.zarr")
+    assert led.load() and led.done == 1 and led.trusted() == 1
+    led.commit([{"k": 1}], {"train": 9}, {"train": 9})
+    again = Ledger(tmp_path / "s.zarr")
+    assert again.load() and again.done == 2 and [r["k"] for r in again.records] == [0, 1]
+    assert json.loads(path.read_text().splitlines()[0])["ledger"] == 2

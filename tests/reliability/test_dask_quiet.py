@@ -8,7 +8,6 @@ listens on loopback ports it picked, never on :8787 (the dashboard port) or on a
 from __future__ import annotations
 
 import functools
-import json
 import os
 import signal
 import subprocess
@@ -156,10 +155,9 @@ def test_scheduler_bad_input_one_line_and_debug_traceback(fork, nan_case, tmp_pa
 
 
 def _files_done(out: Path) -> int:
-    try:
-        return json.loads(Path(str(out) + ".hoi-ledger.json").read_text())["done"]
-    except (OSError, ValueError, KeyError):
-        return 0
+    from pipelines.ledger import read_ledger
+
+    return (read_ledger(out) or {}).get("done", 0)
 
 
 def _group_alive(pgid: int) -> bool:
