@@ -130,7 +130,7 @@ def _parse_npy(data: bytes | bytearray, src: str, key: str, declared: int) -> np
     if any(int(s) < 0 for s in shape):
         raise InputError(src, key, f"the .npy header declares a negative shape {tuple(shape)}")
     if dtype.hasobject:
-        arr = loads_pickle(data, NPZ_GLOBALS, source=src, offset=fh.pos)
+        arr = loads_pickle(data, NPZ_GLOBALS, source=src, offset=fh.pos, views=True)
         if not isinstance(arr, np.ndarray):
             raise InputError(src, key, "object member does not hold an array")
         return arr

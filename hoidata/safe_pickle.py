@@ -16,8 +16,11 @@ import codecs
 import copyreg
 import hashlib
 import io
+import math
 import os
 import pickle
+import struct
+import sys
 from typing import Any, Mapping
 
 import numpy as np
@@ -88,17 +91,10 @@ BUILTIN_GLOBALS: dict[tuple[str, str], Any] = {
 }
 
 
-class RestrictedUnpickler(pickle.Unpickler):
-    """An unpickler that resolves only allow-listed globals.
+class _Restricted:
+    """The allow-list of :class:`RestrictedUnpickler` and :class:`ViewUnpickler`."""
 
-    ``allowed`` maps ``(module, name)`` to the object used in its place.
-    ``copy_reg._reconstructor`` is honoured only when both classes it is given are
-    themselves allow-listed values.
-    """
-
-    def __init__(self, file: io.BufferedIOBase, allowed: Mapping[tuple[str, str], Any],
-                 source: str = "<pickle>", encoding: str = "latin1"):
-        super().__init__(file, encoding=encoding)
+    def _restrict(self, allowed: Mapping[tuple[str, str], Any], source: str) -> None:
         self._allowed = dict(allowed)
         self._source = source
         allowed_values = {id(v) for v in self._allowed.values()}
@@ -120,6 +116,119 @@ class RestrictedUnpickler(pickle.Unpickler):
 
     def persistent_load(self, pid: Any) -> Any:  # pragma: no cover - no persistent ids in our formats
         raise InputError(self._source, "pickle", "persistent ids are not allowed")
+
+
+class RestrictedUnpickler(_Restricted, pickle.Unpickler):
+    """An unpickler that resolves only allow-listed globals.
+
+    ``allowed`` maps ``(module, name)`` to the object used in its place.
+    ``copy_reg._reconstructor`` is honoured only when both classes it is given are
+    themselves allow-listed values.
+    """
+
+    def __init__(self, file: io.BufferedIOBase, allowed: Mapping[tuple[str, str], Any],
+                 source: str = "<pickle>", encoding: str = "latin1"):
+        super().__init__(file, encoding=encoding)
+        self._restrict(allowed, source)
+
+
+#: A byte string this long or longer in a pickle :class:`ViewUnpickler` reads is not copied.
+VIEW_BYTES = 1 << 16
+
+
+class _ArrayShell:
+    """What numpy's ``_reconstruct`` gives in a :class:`ViewUnpickler`: the empty array numpy
+    makes (:func:`_numpy_reconstruct`, its checks included) and, once its state is set
+    (pickle's BUILD), the array; where the state's data is a view of the pickle's buffer
+    (a large byte string), an array viewing it. :func:`_unshell` puts the arrays in place."""
+
+    __slots__ = ("empty", "array")
+
+    def __init__(self, *args: Any):
+        self.empty = _numpy_reconstruct(*args)
+        self.array = self.empty
+
+    def __setstate__(self, state: Any) -> None:
+        raw = state[-1] if isinstance(state, tuple) and len(state) in (4, 5) else None
+        if isinstance(raw, memoryview):
+            shape, dtype, fortran = state[-4], state[-3], state[-2]
+            # numpy's own reading swaps non-native byte orders to native: it does that here too
+            if (isinstance(dtype, np.dtype) and dtype.isnative and not dtype.hasobject and dtype.itemsize
+                    and isinstance(shape, tuple)
+                    and all(isinstance(k, int) and k >= 0 for k in shape)
+                    and math.prod(shape) * dtype.itemsize == raw.nbytes and (len(state) == 4 or state[0] == 1)):
+                a = np.frombuffer(raw, dtype=dtype).reshape(shape, order="F" if fortran else "C")
+                if a.flags.aligned:  # else numpy's own copy: an unaligned array is slow to use
+                    self.array = a
+                    return
+            state = state[:-1] + (raw.tobytes(),)  # numpy's checks and words for anything else
+        self.empty.__setstate__(state)
+        self.array = self.empty
+
+
+class ViewUnpickler(_Restricted, pickle._Unpickler):
+    """:class:`RestrictedUnpickler` on Python's pure-Python unpickler, over a
+    :class:`BufferReader`: a byte string of :data:`VIEW_BYTES` or more outside a frame
+    (numpy's array data, ``BINBYTES``/``BINBYTES8``) is a view of the reader's buffer, and the
+    array pickled with it views it too (:class:`_ArrayShell`), where the C unpickler copies
+    it into a new ``bytes`` (14 ms per GRAB file of 80 MB contact labels, docs/benchmarks.md).
+    Use through :func:`loads_pickle` (``views=True``), which puts the arrays in place."""
+
+    dispatch = dict(pickle._Unpickler.dispatch)
+
+    def __init__(self, reader: "BufferReader", allowed: Mapping[tuple[str, str], Any], source: str = "<pickle>"):
+        super().__init__(reader, encoding="latin1")
+        self._reader = reader
+        self._restrict({k: (_ArrayShell if v is _numpy_reconstruct else v) for k, v in allowed.items()}, source)
+
+    def _payload(self, n: int) -> Any:
+        frame = self._unframer.current_frame
+        if frame is not None:
+            with frame.getbuffer() as b:
+                in_frame = frame.tell() < b.nbytes
+            if not in_frame:
+                self._unframer.current_frame = None  # as the unframer does on reading past it
+        if n < VIEW_BYTES or self._unframer.current_frame is not None:
+            return self.read(n)
+        return self._reader.view(n)
+
+    def _load_binbytes(self) -> None:
+        (n,) = struct.unpack("<I", self.read(4))
+        self.append(self._payload(n))
+
+    def _load_binbytes8(self) -> None:
+        (n,) = struct.unpack("<Q", self.read(8))
+        if n > sys.maxsize:
+            raise pickle.UnpicklingError("BINBYTES8 exceeds system's maximum size of %d bytes" % sys.maxsize)
+        self.append(self._payload(n))
+
+    dispatch[pickle.BINBYTES[0]] = _load_binbytes
+    dispatch[pickle.BINBYTES8[0]] = _load_binbytes8
+
+
+def _unshell(obj: Any, seen: dict[int, Any]) -> Any:
+    """``obj`` with every :class:`_ArrayShell` replaced by its array and every view of the
+    pickle's buffer left outside an array copied into ``bytes`` (containers in place, once each)."""
+    if isinstance(obj, _ArrayShell):
+        obj = obj.array
+    if isinstance(obj, memoryview):
+        return obj.tobytes()
+    if not isinstance(obj, (dict, list, tuple, np.ndarray)) or (isinstance(obj, np.ndarray) and not obj.dtype.hasobject):
+        return obj
+    if id(obj) in seen:
+        return seen[id(obj)]
+    seen[id(obj)] = obj
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            obj[k] = _unshell(v, seen)
+    elif isinstance(obj, list):
+        obj[:] = [_unshell(v, seen) for v in obj]
+    elif isinstance(obj, tuple):
+        seen[id(obj)] = obj = tuple(_unshell(v, seen) for v in obj)
+    else:
+        for idx in np.ndindex(obj.shape):
+            obj[idx] = _unshell(obj[idx], seen)
+    return obj
 
 
 def load_pickle(path: str | os.PathLike, allowed: Mapping[tuple[str, str], Any],
@@ -169,6 +278,14 @@ class BufferReader:
         self.pos = max(self.pos, end)
         return out
 
+    def view(self, n: int) -> memoryview:
+        """The next ``n`` bytes as a view of the buffer (not copied); EOFError when fewer are left."""
+        if len(self._mv) - self.pos < n:
+            raise EOFError("pickle data was truncated")
+        out = self._mv[self.pos:self.pos + n]
+        self.pos += n
+        return out
+
     def readinto(self, b: Any) -> int:
         dst = memoryview(b).cast("B")
         k = max(0, min(len(dst), len(self._mv) - self.pos))
@@ -183,21 +300,28 @@ class BufferReader:
 
 
 def loads_pickle(data: Any, allowed: Mapping[tuple[str, str], Any], source: str = "<pickle>",
-                 offset: int = 0) -> Any:
+                 offset: int = 0, views: bool = False) -> Any:
     """Like :func:`load_pickle` for a pickle already in memory: ``data[offset:]``, read in place
     (``bytes`` through ``io.BytesIO``, whose C ``readline`` text pickles need; any other buffer
-    through :class:`BufferReader`)."""
+    through :class:`BufferReader`).
+
+    ``views``: for a ``bytearray`` holding a binary pickle (protocol 2 on), numpy arrays whose
+    data is :data:`VIEW_BYTES` or more are views of ``data`` (writable), not copies
+    (:class:`ViewUnpickler`); the values are those of the C unpickler (tested)."""
+    view = views and isinstance(data, bytearray) and data[offset:offset + 1] == pickle.PROTO
     if isinstance(data, bytes):
         fh = io.BytesIO(data)  # shares the bytes, no copy
         fh.seek(offset)
     else:
         fh = BufferReader(data, offset)
     try:
+        if view:
+            return _unshell(ViewUnpickler(fh, allowed, source=source).load(), {})
         return RestrictedUnpickler(fh, allowed, source=source).load()
     except InputError:
         raise
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError,
-            IndexError, KeyError, MemoryError, UnicodeDecodeError) as err:
+            IndexError, KeyError, MemoryError, UnicodeDecodeError, struct.error) as err:
         raise InputError(source, "pickle", f"not a readable pickle ({type(err).__name__}: {err})") from None
 
 

@@ -420,7 +420,10 @@ def _run_prepare(plan: SourcePlan, out: str | os.PathLike, *, params: PreparePar
         with progress_bar(f"prepare {plan.source_layout}", len(tasks), unit="sequences",
                              rate_label="source frames") as advance:
             advance(resume_from)
+            # results are consumed in plan order: 4 tasks in flight per worker, so that a long
+            # sequence holds up the others less (2 per worker left a worker idle ~10 % of the run)
             run = run_in_order(client, functools.partial(_run_task, plan.task_fn), [tasks[i] for i in todo],
+                               window=4 * n_workers if client is not None else None,
                                key_prefix=f"hoi-prepare-{uuid.uuid4().hex[:8]}", on_error=on_error)
             for j, result in run:
                 t_write = time.time()

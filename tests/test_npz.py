@@ -37,7 +37,11 @@ def _assert_same(a, b, where="") -> None:
     elif isinstance(a, np.ndarray):
         assert a.dtype == b.dtype and a.shape == b.shape, (where, a.dtype, b.dtype, a.shape, b.shape)
         assert a.flags.f_contiguous == b.flags.f_contiguous, where
-        assert np.array_equal(a, b, equal_nan=a.dtype.kind in "fc"), where
+        if a.dtype.hasobject:
+            for i, (x, y) in enumerate(zip(a.flat, b.flat)):
+                _assert_same(x, y, f"{where}.flat[{i}]")
+        else:
+            assert np.array_equal(a, b, equal_nan=a.dtype.kind in "fc"), where
     else:
         assert a == b or (a != a and b != b), (where, a, b)
 
@@ -295,3 +299,52 @@ def test_a_member_name_that_is_not_utf8_is_one_line(tmp_path):
     with pytest.raises(InputError) as err:
         load_npz(path)
     assert str(err.value).startswith(f"{path}: npz archive: not readable"), str(err.value)
+
+
+def _tricky_values() -> dict:
+    """Values whose pickles hit every branch of the in-place reading: large and small arrays,
+    Fortran order, big-endian, 0-d, empty, an array shared by two keys (the memo), arrays
+    inside an object array, a tuple and a list, and a large byte string that is no array."""
+    rng = np.random.default_rng(4)
+    big = rng.normal(size=(3000, 7))  # 168 kB: read in place
+    shared = rng.integers(0, 9, (40000,), dtype=np.int8)
+    objects = np.empty(2, object)
+    objects[0], objects[1] = rng.normal(size=(100, 100)), {"x": np.arange(5)}
+    return {"big": big, "fortran": np.asfortranarray(rng.normal(size=(300, 50))),
+            "big_endian": rng.normal(size=(20000,)).astype(">f8"), "small": np.arange(6.0).reshape(2, 3),
+            "zero_d": np.array(3.5), "empty": np.zeros((0, 3)), "a": shared, "b": shared, "objects": objects,
+            "nested": ({"t": big[:10].copy()}, [np.ones((9000, 2), np.float32)]), "raw": b"\x01" * 100_000,
+            "labels": {"object": rng.integers(0, 3, (50, 3000), dtype=np.int8)}}
+
+
+@pytest.mark.parametrize("protocol", [2, 3, 4])  # what numpy writes (5 names numpy._core.numeric._frombuffer)
+def test_in_place_reading_gives_the_c_unpicklers_values(protocol):
+    values = _tricky_values()
+    if protocol == 2:  # an empty array's b"" is builtins.bytes() at protocol 2: refused by both readers
+        del values["empty"]
+    value = np.array(values, dtype=object)  # a 0-d object array, as np.savez pickles a dict
+    data = bytearray(b"padding" + pickle.dumps(value, protocol=protocol))
+    want = loads_pickle(bytes(data), NUMPY_GLOBALS, offset=7)
+    got = loads_pickle(data, NUMPY_GLOBALS, offset=7, views=True)
+    _assert_same(got.item(), want.item())
+    d = got.item()
+    assert type(d["raw"]) is bytes and d["a"] is d["b"]
+    assert d["big_endian"].dtype == np.dtype("<f8") and d["fortran"].flags.f_contiguous  # swapped, as numpy does
+    buf = np.frombuffer(data, np.uint8)
+    if protocol >= 3:  # protocol 2 writes bytes as latin-1 text: copied, as by the C unpickler
+        assert np.shares_memory(d["big"], buf) and np.shares_memory(d["labels"]["object"], buf)
+        assert d["big"].flags.writeable
+    assert not np.shares_memory(d["small"], buf)  # small: copied, as the C unpickler does
+
+
+def test_in_place_reading_refuses_what_the_restricted_unpickler_refuses():
+    class Evil:
+        def __reduce__(self):
+            return (os.system, ("true",))
+
+    data = bytearray(pickle.dumps({"x": Evil()}, protocol=4))
+    with pytest.raises(InputError, match=r"pickled global posix\.system: refused"):
+        loads_pickle(data, NUMPY_GLOBALS, source="f.npz", views=True)
+    cut = bytearray(pickle.dumps(np.zeros(20000), protocol=4))[:-1000]
+    with pytest.raises(InputError, match="not a readable pickle"):
+        loads_pickle(cut, NUMPY_GLOBALS, source="f.npz", views=True)
