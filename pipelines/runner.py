@@ -17,6 +17,7 @@ import multiprocessing
 import os
 import pickle
 import signal
+import sys
 import traceback
 import warnings
 from contextlib import contextmanager
@@ -85,6 +86,20 @@ def _worker_processes() -> Iterator[None]:
         yield
 
 
+def _register_distributed_config() -> None:
+    """distributed's configuration defaults in ``dask.config`` without importing distributed:
+    the YAML file that importing it registers (it does again then: the same values, under
+    what the user set)."""
+    import importlib.util
+
+    import dask
+    import yaml
+
+    spec = importlib.util.find_spec("distributed")
+    with open(os.path.join(os.path.dirname(spec.origin), "distributed.yaml")) as fh:
+        dask.config.update_defaults(yaml.safe_load(fh))
+
+
 def prestart_workers(workers: int | None, scheduler: str | None) -> None:
     """Start the forkserver of :func:`_worker_processes` now, when a local cluster will run:
     it imports :data:`WORKER_PRELOAD` (seconds) while this process reads its inputs and sets
@@ -93,13 +108,18 @@ def prestart_workers(workers: int | None, scheduler: str | None) -> None:
     blocked (see :func:`_local_cluster`); nothing to do when it runs already."""
     if scheduler or workers == 0:
         return
-    import dask
     from multiprocessing import forkserver
 
-    with _worker_processes():
-        env = {k: os.environ.get(k, str(v))
-               for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items() if v is not None}
+    import dask
+
+    if "distributed" not in sys.modules:
+        _register_distributed_config()
+    spawn_env = {**dask.config.get("distributed.nanny.pre-spawn-environ"), "MALLOC_ARENA_MAX": 1}
+    env = {k: os.environ.get(k, str(v)) for k, v in spawn_env.items() if v is not None}
     env.setdefault("PYTHONHASHSEED", "6640")  # as dask's nanny sets it for its workers
+    # the preload _worker_processes sets too, set here without importing distributed (0.6 s):
+    # the server starts importing at once, and this process imports distributed meanwhile
+    multiprocessing.get_context("forkserver").set_forkserver_preload(list(WORKER_PRELOAD))
     saved = {k: os.environ.get(k) for k in env}
     _start_resource_tracker()
     blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
