@@ -1,7 +1,7 @@
 """`hoi prepare grab` throughput on a synthetic GRAB root: --full-size, or --grab-proportions.
 
     python benchmarks/prepare.py [--root DIR] [--workers 2] [--sample 6]
-    python benchmarks/prepare.py --grab-proportions [--seed 0] [--workers 2]
+    python benchmarks/prepare.py --grab-proportions [--seed 0] [--workers 2] [--repeat 5]
 
 ``--full-size`` (the default root): ``hoi synth grab --full-size``, 50 files, ~2 sequences per
 object. ``--grab-proportions``: GRAB's proportions, every object in >= 20 sequences of
@@ -13,7 +13,8 @@ Prints, on the same cores:
   (``workers`` processes), as source frames/s; and the same files through
   :func:`hoidata.npz.load_npz` (what prepare reads with), as a ratio to the floor;
 - the whole prepare (``workers`` dask workers), as source frames/s and its ratio to the
-  read floor (target: within 1.5x), and the wall-time account of that run (where every
+  read floor measured right before it (target: within 1.5x; ``--repeat N``: N such pairs
+  and their median), and the wall-time account of that run (where every
   second of it went: :func:`hoidata.spans.wall_account`), with the projection to GRAB's
   1.6M source frames;
 - per stage on ``--sample`` files in one process: read, MANO, features, write, and the
@@ -26,6 +27,7 @@ Prints, on the same cores:
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
 import shutil
@@ -231,6 +233,31 @@ def stages(root: Path, files: list[Path]) -> dict:
     return {"frames": frames, **t}
 
 
+def prepare_cold(root: Path, out: str, workers: int) -> tuple[list, float, float]:
+    """``prepare_grab`` in a fresh process, as the command runs (the workers' server starts
+    cold; in this process it would run on from the first prepare): its spans and the
+    wall-clock times of the call's start and end (the process's own start and imports not
+    counted, as for an in-process call)."""
+    code = (
+        "import json, sys, time; sys.path.insert(0, %r)\n"
+        "from pipelines.prepare import prepare_grab\n"
+        "if __name__ == '__main__':\n"
+        "    timings = []\n"
+        "    t0 = time.time()\n"
+        "    prepare_grab(%r, %r, %r, workers=%d, timings=timings)\n"
+        "    t1 = time.time()\n"
+        "    print(json.dumps({'timings': timings, 't0': t0, 't1': t1}))\n"
+    ) % (str(ROOT), str(root), str(root / "mano"), out, workers)
+    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as fh:  # a file: the workers import __main__
+        fh.write(code)
+    try:
+        res = subprocess.run([sys.executable, fh.name], capture_output=True, text=True, check=True)
+    finally:
+        os.remove(fh.name)
+    d = json.loads(res.stdout.strip().splitlines()[-1])
+    return [tuple(s) for s in d["timings"]], d["t0"], d["t1"]
+
+
 def peak_rss_prepare(root: Path, subjects: list[str]) -> float:
     """Peak RSS (MB) of an in-process prepare on ``subjects``, in a fresh process."""
     code = (
@@ -257,6 +284,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--sample", type=int, default=6)
     ap.add_argument("--skip-memory", action="store_true")
+    ap.add_argument("--repeat", type=int, default=1, help="pairs of floor and prepare runs (the median is reported)")
     args = ap.parse_args()
     if args.grab_proportions:
         t0 = time.perf_counter()
@@ -280,24 +308,30 @@ def main() -> None:
     src_bytes = sum(os.path.getsize(f) for f in files)
     print(f"{len(files)} sequence files, {src_bytes / 1e9:.2f} GB")
 
-    floor_s, frames = read_floor(files, args.workers)
-    print(f"read floor ({args.workers} processes, np.load of every member): {floor_s:.1f} s, "
-          f"{frames / floor_s:,.0f} source frames/s ({frames:,} frames)")
-    fast_s, _ = read_floor(files, args.workers, _load_fast)
-    print(f"prepare's reader ({args.workers} processes, hoidata.npz.load_npz of every member): {fast_s:.1f} s, "
-          f"{frames / fast_s:,.0f} source frames/s, {fast_s / floor_s:.2f}x the read floor")
-
-    from pipelines.prepare import prepare_grab
-
-    out = tempfile.mkdtemp()
-    timings: list = []
-    t0 = time.time()
-    prepare_grab(root, root / "mano", os.path.join(out, "grab.zarr"), workers=args.workers, timings=timings)
-    t1 = time.time()
-    total = t1 - t0
     target = "1.5x" if args.grab_proportions else "1.25x"
-    print(f"prepare ({args.workers} dask workers): {total:.1f} s, {frames / total:,.0f} source frames/s, "
-          f"{total / floor_s:.2f}x the read floor (target <= {target})")
+    runs = []  # (ratio, floor s, prepare s, timings, t0, t1): --repeat pairs of floor and prepare
+    for k in range(args.repeat):
+        # the floor right before each prepare: on a machine whose speed drifts, a ratio of
+        # two times measured far apart says more about the drift than about prepare
+        floor_s, frames = read_floor(files, args.workers)
+        print(f"read floor ({args.workers} processes, np.load of every member): {floor_s:.1f} s, "
+              f"{frames / floor_s:,.0f} source frames/s ({frames:,} frames)")
+        if k == 0:
+            fast_s, _ = read_floor(files, args.workers, _load_fast)
+            print(f"prepare's reader ({args.workers} processes, hoidata.npz.load_npz of every member): {fast_s:.1f} s, "
+                  f"{frames / fast_s:,.0f} source frames/s, {fast_s / floor_s:.2f}x the read floor")
+        out = tempfile.mkdtemp()
+        timings, t0, t1 = prepare_cold(root, os.path.join(out, "grab.zarr"), args.workers)
+        total = t1 - t0
+        print(f"prepare ({args.workers} dask workers): {total:.1f} s, {frames / total:,.0f} source frames/s, "
+              f"{total / floor_s:.2f}x the read floor (target <= {target})")
+        runs.append((total / floor_s, floor_s, total, timings, t0, t1))
+        if k < args.repeat - 1:
+            shutil.rmtree(out, ignore_errors=True)
+    ratio, floor_s, total, timings, t0, t1 = sorted(runs, key=lambda r: r[0])[(len(runs) - 1) // 2]
+    if args.repeat > 1:
+        print(f"median of {len(runs)} runs: {ratio:.2f}x the read floor (runs: "
+              f"{', '.join(f'{r[0]:.2f}x' for r in runs)}); the account and projection are the median run's")
     print(f"projection for GRAB ({GRAB_SOURCE_FRAMES / 1e6:.1f}M source frames) on {args.workers} workers at this rate: "
           f"{GRAB_SOURCE_FRAMES / (frames / total) / 60:.1f} min")
     print_account(timings, t0, t1, max(1, args.workers))
