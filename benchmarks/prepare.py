@@ -2,6 +2,7 @@
 
     python benchmarks/prepare.py [--root DIR] [--workers 2] [--sample 6]
     python benchmarks/prepare.py --grab-proportions [--seed 0] [--workers 2] [--repeat 5]
+                                 [--objects 4 --per-object 20]
 
 ``--full-size`` (the default root): ``hoi synth grab --full-size``, 50 files, ~2 sequences per
 object. ``--grab-proportions``: GRAB's proportions, every object in >= 20 sequences of
@@ -96,7 +97,8 @@ def grab_proportions_root(seed: int, cache: Path, objects: int = 4, per_object: 
     from hoidata.synth.files import write_npz
     from pipelines.synth import synth_grab
 
-    root = cache / f"hoi-bench-grab-proportions-seed{seed}"
+    shape = "" if (objects, per_object) == (4, 20) else f"-{objects}x{per_object}"
+    root = cache / f"hoi-bench-grab-proportions-seed{seed}{shape}"
     made_by = f"generator {_generator_digest()}\n"  # a root an older generator wrote is rebuilt
     if (root / "READY").is_file() and (root / "READY").read_text().endswith(made_by):
         return root
@@ -284,11 +286,13 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--sample", type=int, default=6)
     ap.add_argument("--skip-memory", action="store_true")
+    ap.add_argument("--objects", type=int, default=4, help="--grab-proportions: objects (at most 7 here)")
+    ap.add_argument("--per-object", type=int, default=20, help="--grab-proportions: sequences per object (GRAB: ~26)")
     ap.add_argument("--repeat", type=int, default=1, help="pairs of floor and prepare runs (the median is reported)")
     args = ap.parse_args()
     if args.grab_proportions:
         t0 = time.perf_counter()
-        root = grab_proportions_root(args.seed, Path(args.root or tempfile.gettempdir()))
+        root = grab_proportions_root(args.seed, Path(args.root or tempfile.gettempdir()), args.objects, args.per_object)
         print(f"GRAB-proportions root ({time.perf_counter() - t0:.0f} s): {root}: {(root / 'READY').read_text().splitlines()[0]}")
     else:
         root = Path(args.root or os.path.join(tempfile.gettempdir(), "hoi-bench-grab-full"))
