@@ -2,12 +2,13 @@
 
     python benchmarks/prepare.py [--root DIR] [--workers 2] [--sample 6]
     python benchmarks/prepare.py --grab-proportions [--seed 0] [--workers 2] [--repeat 5]
-                                 [--objects 4 --per-object 20]
+                                 [--objects 7 --per-object 26]
 
 ``--full-size`` (the default root): ``hoi synth grab --full-size``, 50 files, ~2 sequences per
-object. ``--grab-proportions``: GRAB's proportions, every object in >= 20 sequences of
-1,250-2,000 source frames, >= 100k source frames in all (:func:`grab_proportions_root`,
-cached by seed), so that the once-per-object triangulations weigh what they weigh on GRAB.
+object. ``--grab-proportions``: GRAB's proportions, by default 7 objects in 26 sequences each
+(GRAB's count per object) of 1,250-2,000 source frames, 292,760 source frames in all
+(:func:`grab_proportions_root`, cached by seed and shape), so that the once-per-object
+triangulations, and the cluster's start, weigh nearly what they weigh on GRAB.
 
 Prints, on the same cores:
 - the read floor: the time just to ``np.load`` every member of every source file
@@ -83,7 +84,7 @@ def _cut(tree, a: int, b: int, T: int):
     return tree
 
 
-def grab_proportions_root(seed: int, cache: Path, objects: int = 4, per_object: int = 20) -> Path:
+def grab_proportions_root(seed: int, cache: Path, objects: int = 7, per_object: int = 26) -> Path:
     """A synthetic root with GRAB's proportions, written once under ``cache`` (keyed by seed).
 
     ``hoi synth grab --full-size`` (3 subjects x 4 sequences: GRAB-size contact meshes,
@@ -286,8 +287,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--sample", type=int, default=6)
     ap.add_argument("--skip-memory", action="store_true")
-    ap.add_argument("--objects", type=int, default=4, help="--grab-proportions: objects (at most 7 here)")
-    ap.add_argument("--per-object", type=int, default=20, help="--grab-proportions: sequences per object (GRAB: ~26)")
+    ap.add_argument("--objects", type=int, default=7, help="--grab-proportions: objects (at most 7 here)")
+    ap.add_argument("--per-object", type=int, default=26, help="--grab-proportions: sequences per object (GRAB's ~26)")
     ap.add_argument("--repeat", type=int, default=1, help="pairs of floor and prepare runs (the median is reported)")
     args = ap.parse_args()
     if args.grab_proportions:
