@@ -31,8 +31,9 @@ from hoidata.errors import InputError
 #: What ``hoi train`` writes in a run folder (and the temp files of its atomic writes).
 RUN_FILES = ("config.json", "log.jsonl", "last.pt", "best.pt")
 _RUN_DEBRIS = re.compile(r"^(?:(?:last|best)\.pt\.tmp|config\.json\.tmp-\d+)$")
-#: zarr's LocalStore temp files (``NAME.<32 hex>.partial``).
-_ZARR_PARTIAL = re.compile(r"\.[0-9a-f]{32}\.partial$")
+#: zarr's LocalStore temp files (``NAME.<32 hex>.partial``): it writes every file so and renames
+#: it into place, so a killed write leaves one (hoi's own chunk writes use the same names).
+ZARR_PARTIAL = re.compile(r"\.[0-9a-f]{32}\.partial$")
 SYNTHETIC_MARKER = "hoi-synthetic.json"
 
 
@@ -160,7 +161,7 @@ def remove_store_debris(base: str) -> None:
         path = os.path.join(parent, entry)
         if os.path.islink(path) or not os.path.isdir(path):
             continue
-        if hoi_store_state(path) == "hoi" or all(_ZARR_PARTIAL.search(e) for e in os.listdir(path)):
+        if hoi_store_state(path) == "hoi" or all(ZARR_PARTIAL.search(e) for e in os.listdir(path)):
             remove_store_folder(path, ignore_errors=True)
 
 

@@ -25,12 +25,12 @@ import contextlib
 import glob
 import json
 import os
-import re
 from typing import Any, Iterable, Iterator
 
 import fsspec
 
 from hoidata.errors import StoreError
+from hoidata.outputs import ZARR_PARTIAL
 
 LEDGER_NAME = "hoi-ledger.json"
 
@@ -278,9 +278,6 @@ class Ledger:
         remove_ledger(self.store, self.name)
 
 
-#: zarr's LocalStore writes every file as ``NAME.<32 hex>.partial`` and renames it into place;
-#: a process killed mid-write leaves that temp file behind.
-_PARTIAL = re.compile(r"\.[0-9a-f]{32}\.partial$")
 
 
 def remove_partial_writes(store: str | os.PathLike) -> int:
@@ -296,7 +293,7 @@ def remove_partial_writes(store: str | os.PathLike) -> int:
     n = 0
     for dirpath, _, files in os.walk(s):
         for f in files:
-            if _PARTIAL.search(f):
+            if ZARR_PARTIAL.search(f):
                 try:
                     os.remove(os.path.join(dirpath, f))
                     n += 1

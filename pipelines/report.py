@@ -30,6 +30,7 @@ from dataclasses import asdict
 from hoidata import open_store
 from hoidata import store as st
 from hoidata.errors import HoiError, InputError
+from hoidata.outputs import ZARR_PARTIAL
 from hoidata.perturb import Sigmas
 from hoidata.progress import logger, progress_bar, progress_enabled
 
@@ -60,8 +61,6 @@ SCRATCH_SLACK_BYTES = 16 << 20
 #: Views are noisier than the clean hand and compress worse: their room is estimated as
 #: this many times the split's clean hand (and features) arrays.
 VIEW_SIZE_FACTOR = 1.5
-#: zarr's LocalStore temp files of a write in progress (not copied into a scratch store).
-_PARTIAL = re.compile(r"\.[0-9a-f]{32}\.partial$")
 
 
 def _noise_words(sigmas: Sigmas) -> str:
@@ -122,7 +121,7 @@ def _files(fs, root: str, rel: str, skip: tuple[str, ...] = ()) -> dict[str, int
     out = {}
     for path, info in fs.find(base, detail=True).items():
         sub = path[len(base) + 1:]
-        if sub.split("/", 1)[0] in skip or _PARTIAL.search(sub):
+        if sub.split("/", 1)[0] in skip or ZARR_PARTIAL.search(sub):  # a write in progress: not copied
             continue
         out[f"{rel}/{sub}"] = int(info.get("size") or 0)
     return out
