@@ -307,16 +307,23 @@ def loads_pickle(data: Any, allowed: Mapping[tuple[str, str], Any], source: str 
 
     ``views``: for a ``bytearray`` holding a binary pickle (protocol 2 on), numpy arrays whose
     data is :data:`VIEW_BYTES` or more are views of ``data`` (writable), not copies
-    (:class:`ViewUnpickler`); the values are those of the C unpickler (tested)."""
+    (:class:`ViewUnpickler`); the values are those of the C unpickler (tested), and a pickle
+    the in-place reading fails on is read again by the C unpickler, whose value or error is
+    the answer (a refused global is refused by both, in the same words)."""
     view = views and isinstance(data, bytearray) and data[offset:offset + 1] == pickle.PROTO
     if isinstance(data, bytes):
         fh = io.BytesIO(data)  # shares the bytes, no copy
         fh.seek(offset)
     else:
         fh = BufferReader(data, offset)
-    try:
-        if view:
+    if view:
+        try:
             return _unshell(ViewUnpickler(fh, allowed, source=source).load(), {})
+        except InputError:
+            raise
+        except Exception:  # anything else: the C unpickler reads it again, and words any error
+            fh = BufferReader(data, offset)
+    try:
         return RestrictedUnpickler(fh, allowed, source=source).load()
     except InputError:
         raise

@@ -348,3 +348,21 @@ def test_in_place_reading_refuses_what_the_restricted_unpickler_refuses():
     cut = bytearray(pickle.dumps(np.zeros(20000), protocol=4))[:-1000]
     with pytest.raises(InputError, match="not a readable pickle"):
         loads_pickle(cut, NUMPY_GLOBALS, source="f.npz", views=True)
+
+
+def test_a_pickle_the_in_place_reading_fails_on_gets_the_c_unpicklers_answer(monkeypatch):
+    import hoidata.safe_pickle as sp
+
+    data = bytearray(pickle.dumps({"a": np.arange(20000.0)}, protocol=4))
+
+    def broken(self):  # an unpickler internal that changed under it
+        raise AttributeError("'_Unframer' object has no attribute 'current_frame'")
+
+    monkeypatch.setattr(sp.ViewUnpickler, "_payload", lambda self, n: broken(self))
+    np.testing.assert_array_equal(loads_pickle(data, NUMPY_GLOBALS, views=True)["a"], np.arange(20000.0))
+    cut = data[:-1000]
+    with pytest.raises(InputError) as err:
+        loads_pickle(cut, NUMPY_GLOBALS, source="f.npz", views=True)
+    with pytest.raises(InputError) as want:
+        loads_pickle(bytes(cut), NUMPY_GLOBALS, source="f.npz")
+    assert err.value.message == want.value.message  # the C unpickler's words
