@@ -171,7 +171,7 @@ class ViewUnpickler(_Restricted, pickle._Unpickler):
     :class:`BufferReader`: a byte string of :data:`VIEW_BYTES` or more outside a frame
     (numpy's array data, ``BINBYTES``/``BINBYTES8``) is a view of the reader's buffer, and the
     array pickled with it views it too (:class:`_ArrayShell`), where the C unpickler copies
-    it into a new ``bytes`` (14 ms per GRAB file of 80 MB contact labels, docs/benchmarks.md).
+    it into a new ``bytes`` (~10 ms per GRAB file of 80 MB contact labels, docs/benchmarks.md).
     Use through :func:`loads_pickle` (``views=True``), which puts the arrays in place."""
 
     dispatch = dict(pickle._Unpickler.dispatch)

@@ -4,9 +4,9 @@ resumed run trusts (:class:`Ledger`; ``hoi prepare``, ``perturb`` and ``refine``
 ``STORE.zarr`` has its ledgers at ``STORE.zarr.hoi-ledger*.json`` (beside it, not in
 it, so Zarr never meets an unknown file). A ledger is JSON lines: the run's line
 (``{"ledger": 2, "params": ..., "flushed": ...}``), then one line per committed step,
-appended and fsynced as the step commits: a step costs the bytes of its own line, where
-rewriting the whole state at every step grew with the run (1,334 GRAB files: ~0.9 MB of
-JSON per step at the end, ~20 s of encoding in all). A kill mid-append leaves a torn
+appended and fsynced as the step commits: a step costs the bytes of its own line, where a
+rewrite of the whole state at every step would grow with the run (1,334 GRAB files: ~0.9 MB
+of JSON per step at the end, ~20 s of encoding in all). A kill mid-append leaves a torn
 last line, which is not a step (the next commit rewrites the file without it). Whole
 rewrites (the first line, a resumed run's first commit, object stores, which cannot
 append) are atomic: temp file ``LEDGER.tmp-<pid>`` + rename, so a kill leaves the old or
@@ -14,9 +14,9 @@ the new ledger, and at worst a temp file of a write that never happened. The nex
 of the ledger (the only writer of its store) removes such temp files, and so does
 removing the ledger when the command completes: a resumed or overwritten run leaves
 nothing of a killed one behind (and :func:`remove_partial_writes` removes the temp files
-of zarr's killed writes in the store). A ledger of the earlier form (one JSON object of
-the whole state) is read as well. Tests make a run crash between two steps with
-:func:`inject_failure`.
+of zarr's killed writes in the store). A ledger holding the whole state in one JSON
+object (the form earlier hoi versions write) is read as well. Tests make a run crash
+between two steps with :func:`inject_failure`.
 """
 
 from __future__ import annotations
@@ -48,23 +48,22 @@ def ledger_path(store: str | os.PathLike, name: str = LEDGER_NAME) -> str:
 _FORM = 2
 
 
-def _parse_ledger(text: str) -> tuple[dict[str, Any] | None, bool]:
-    """A ledger file's text -> (its state, or None when it holds none; whether every line was
-    whole). The state: ``params``, ``done``, ``needs``, ``flushed``, ``records`` (:class:`Ledger`)."""
+def _parse_ledger(text: str) -> dict[str, Any] | None:
+    """A ledger file's text -> its state, or None when it holds none (a torn last line is no
+    step). The state: ``params``, ``done``, ``needs``, ``flushed``, ``records`` (:class:`Ledger`)."""
     lines = text.split("\n")
     try:
         head = json.loads(lines[0])
     except ValueError:
         head = None
     if not (isinstance(head, dict) and head.get("ledger") == _FORM):
-        try:  # the earlier form: the whole state in one object
+        try:  # the one-object form: the whole state at once
             state = json.loads(text)
         except ValueError:
-            return None, False
-        return (state, True) if isinstance(state, dict) else (None, False)
+            return None
+        return state if isinstance(state, dict) else None
     state = {"params": head.get("params"), "done": 0, "needs": [], "flushed": dict(head.get("flushed") or {}),
              "records": []}
-    whole = True
     for line in lines[1:]:
         if not line:
             continue
@@ -72,13 +71,12 @@ def _parse_ledger(text: str) -> tuple[dict[str, Any] | None, bool]:
             step = json.loads(line)
             records, needs, flushed = step["records"], step["needs"], step["flushed"]
         except (ValueError, TypeError, KeyError):  # torn by a kill mid-append: the last line
-            whole = False
             break
         state["records"].extend(records)
         state["needs"].append(needs)
         state["flushed"].update(flushed)
         state["done"] += 1
-    return state, whole
+    return state
 
 
 def read_ledger(store: str | os.PathLike, name: str = LEDGER_NAME) -> dict[str, Any] | None:
@@ -86,7 +84,7 @@ def read_ledger(store: str | os.PathLike, name: str = LEDGER_NAME) -> dict[str, 
     p = ledger_path(store, name)
     try:
         with fsspec.open(p, "r") as fh:
-            return _parse_ledger(fh.read())[0]
+            return _parse_ledger(fh.read())
     except (FileNotFoundError, UnicodeDecodeError):
         return None
 
@@ -204,11 +202,11 @@ class Ledger:
         p = ledger_path(self.store, self.name)
         try:
             with fsspec.open(p, "r") as fh:
-                state, _ = _parse_ledger(fh.read())
+                state = _parse_ledger(fh.read())
         except (FileNotFoundError, UnicodeDecodeError):
             state = None
         self.state = state if isinstance(state, dict) and _STATE_KEYS <= state.keys() else None
-        self._in_file = False  # the first commit writes the whole (an earlier form, a torn line, trusted())
+        self._in_file = False  # the first commit writes the whole file (a one-object form, a torn line, trusted())
         return self.state is not None
 
     def check_params(self, params: Any, what: str) -> None:
