@@ -106,27 +106,6 @@ def shared_delaunay_graph(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] |
 def _compile():
     from numba import njit
 
-    @njit(cache=True, nogil=True, inline="always")
-    def descend(points, indptr, neighbours, qx, qy, qz, c):  # pragma: no cover - compiled
-        # the greedy walk from point c to the point nearest (qx, qy, qz): (its index, squared distance)
-        dx = points[c, 0] - qx
-        dy = points[c, 1] - qy
-        dz = points[c, 2] - qz
-        dc = dx * dx + dy * dy + dz * dz
-        while True:
-            best, bd = c, dc
-            for j in range(indptr[c], indptr[c + 1]):
-                w = neighbours[j]
-                dx = points[w, 0] - qx
-                dy = points[w, 1] - qy
-                dz = points[w, 2] - qz
-                d = dx * dx + dy * dy + dz * dz
-                if d < bd or (d == bd and w < best):  # ties: the lower index, as argmin
-                    best, bd = w, d
-            if best == c:
-                return c, dc
-            c, dc = best, bd
-
     @njit(cache=True, nogil=True)
     def walk(points, indptr, neighbours, queries, start):  # pragma: no cover - compiled
         n_frames, n_verts = queries.shape[0], queries.shape[1]
@@ -135,8 +114,25 @@ def _compile():
         current = start.copy()
         for f in range(n_frames):
             for v in range(n_verts):
-                c, dc = descend(points, indptr, neighbours, queries[f, v, 0], queries[f, v, 1], queries[f, v, 2],
-                                current[v])
+                qx, qy, qz = queries[f, v, 0], queries[f, v, 1], queries[f, v, 2]
+                c = current[v]
+                dx = points[c, 0] - qx
+                dy = points[c, 1] - qy
+                dz = points[c, 2] - qz
+                dc = dx * dx + dy * dy + dz * dz
+                while True:
+                    best, bd = c, dc
+                    for j in range(indptr[c], indptr[c + 1]):
+                        w = neighbours[j]
+                        dx = points[w, 0] - qx
+                        dy = points[w, 1] - qy
+                        dz = points[w, 2] - qz
+                        d = dx * dx + dy * dy + dz * dz
+                        if d < bd or (d == bd and w < best):  # ties: the lower index, as argmin
+                            best, bd = w, d
+                    if best == c:
+                        break
+                    c, dc = best, bd
                 index[f, v] = c
                 dist2[f, v] = dc
                 current[v] = c
@@ -164,7 +160,24 @@ def _compile():
                 qx = (d0 * r00 + d2 * r02) + d1 * r01  # to_local: x, z, then y
                 qy = (d0 * r10 + d2 * r12) + d1 * r11
                 qz = (d0 * r20 + d2 * r22) + d1 * r21
-                c, _ = descend(points, indptr, neighbours, qx, qy, qz, current[v])
+                c = current[v]
+                dx = points[c, 0] - qx
+                dy = points[c, 1] - qy
+                dz = points[c, 2] - qz
+                dc = dx * dx + dy * dy + dz * dz
+                while True:
+                    best, bd = c, dc
+                    for j in range(indptr[c], indptr[c + 1]):
+                        w = neighbours[j]
+                        dx = points[w, 0] - qx
+                        dy = points[w, 1] - qy
+                        dz = points[w, 2] - qz
+                        d = dx * dx + dy * dy + dz * dz
+                        if d < bd or (d == bd and w < best):
+                            best, bd = w, d
+                    if best == c:
+                        break
+                    c, dc = best, bd
                 current[v] = c
                 index[f, v] = c
                 ox = points[c, 0] - qx

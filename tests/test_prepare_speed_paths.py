@@ -306,3 +306,20 @@ def test_contact_labels_outside_grabs_range_are_refused_on_the_kept_frames(grab_
     with pytest.raises(InputError) as err:
         read_grab_sequence(out, groot, step=4)
     assert err.value.field == "contact.object" and message in err.value.message
+
+
+def test_the_compiled_loops_load_from_numba_cache_in_a_new_process():
+    """prepare's loops are compiled once and then loaded from numba's on-disk cache: a kernel
+    that recompiles in every process costs each worker server seconds and writes a cache
+    entry each time (a growing index file: a file-size limit then kills the server)."""
+    import subprocess
+
+    code = ("import sys; sys.path.insert(0, %r)\n"
+            "from pipelines.prepare import warm_up\n"
+            "from hoidata import nearest, grab\n"
+            "warm_up()\n"
+            "ks = [nearest._walk_kernel(), nearest._walk_offsets_kernel(), grab._scan_kernel()]\n"
+            "print(sum(sum(k.stats.cache_misses.values()) for k in ks))\n") % os.getcwd()
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                           cwd=os.getcwd()).stdout.split()[-1] for _ in range(2)]
+    assert runs[1] == "0", runs  # the second process compiled nothing
