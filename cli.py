@@ -266,6 +266,10 @@ class CommaList(click.ParamType):
 
 #: the type of a repeatable --view: each value a view or a comma-separated list of them
 VIEWS = CommaList(nonempty="view name")
+#: --iv of hoi eval and hoi report (docs/formats.md, "Intersection volume").
+IV_HELP = ("Voxels of the object (2 mm) that IV counts inside the hand: solid (the object's volume inside "
+           "the hand) or surface (the voxels its surface passes through, as trimesh's voxelized makes them: "
+           "the IV of most hand-object papers, about 2 mm x the object surface inside the hand).")
 
 
 def _view_list(values) -> list[str]:
@@ -708,14 +712,16 @@ def baseline_cmd(store, view, method, name, sigma, window, polyorder, frame, spl
               help="Fingertips (joints 16-20) of MPJPE and Accel: the store's (vertices 745, 317, 444, 556, 673), "
                    "HO3D's handJoints3D convention (744, 333, 444, 555, 672), for view and clean hand alike, or "
                    "none (the 16 MANO joints, smplx's joint set).")
+@click.option("--iv", "iv", type=click.Choice(["solid", "surface"]), default="solid", show_default=True,
+              help=IV_HELP)
 @_parallel_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object per view instead of the table.")
 @quiet_option()
-def eval_cmd(store, split, views, frames_sample, seed, mano, tips, workers, scheduler, as_json):
+def eval_cmd(store, split, views, frames_sample, seed, mano, tips, iv, workers, scheduler, as_json):
     """Compare views of SPLIT with its clean view: MPJPE and MPVPE (mm, unaligned, world frame),
-    IV (cm^3, object voxelised solid at 2 mm inside the wrist-sealed hand), C-IoU (%, contact =
-    signed distance within +-2 mm), PD (mm, deepest hand vertex inside the object) and the
-    acceleration error (mm/frame^2, inside clips).
+    IV (cm^3, the object's 2 mm voxels, solid or surface (--iv), inside the wrist-sealed hand),
+    C-IoU (%, contact = signed distance within +-2 mm), PD (mm, deepest hand vertex inside the
+    object) and the acceleration error (mm/frame^2, inside clips).
 
     \b
     Example:
@@ -725,10 +731,11 @@ def eval_cmd(store, split, views, frames_sample, seed, mano, tips, workers, sche
 
     res = evaluate_store(store, split=split, views=_view_list(views) or None, frames_sample=frames_sample, seed=seed,
                          mano=mano, workers=0 if workers is None and scheduler is None else workers,
-                         scheduler=scheduler, tips=tips)
+                         scheduler=scheduler, tips=tips, iv=iv)
     if as_json:
         click.echo(json.dumps({"split": res["split"], "frames_geometric": res["frames_geometric"],
-                               "sampled": res["sampled"], "tips": res["tips"], "views": res["views"]}, indent=2))
+                               "sampled": res["sampled"], "tips": res["tips"], "iv_voxels": res["iv_voxels"],
+                               "views": res["views"]}, indent=2))
     else:
         click.echo(format_table(res))
 
@@ -884,6 +891,8 @@ def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterati
 @click.option("--tips", type=click.Choice(["none", "mano", "ho3d"]), default="none", show_default=True,
               help="Joints of MPJPE and Accel: none = the 16 MANO joints, the paper's (smplx's MANO has no "
                    "fingertips); mano / ho3d add the five tips as hoi eval --tips does.")
+@click.option("--iv", "iv", type=click.Choice(["surface", "solid"]), default="surface", show_default=True,
+              help=IV_HELP + " surface is the paper's.")
 @click.option("--keep-views", is_flag=True,
               help="Write the report's views into STORE (per task a perturbed view, one prediction per baseline "
                    "and two per checkpoint: 30 views for Table 1 with one checkpoint, each about as large as "
@@ -891,7 +900,8 @@ def refine_cmd(store, checkpoint, trackers, view, split, name, post_opt, iterati
                    "in a scratch store in the temp folder (TMPDIR) and removed, and STORE is only read.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 @quiet_option("No progress bar and no progress sentences (the table still prints).")
-def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations, smoke, tips, keep_views, as_json):
+def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations, smoke, tips, iv, keep_views,
+               as_json):
     """Regenerate the layout of the paper's Table 1, 3, 4 or 5 on STORE: the seeded perturbed
     views, baselines and refined predictions it needs are made in a scratch store (a copy of
     the split's clean arrays, removed at the end; STORE may be an fsspec URL) unless
@@ -905,7 +915,7 @@ def report_cmd(store, table, checkpoints, split, seed, frames_sample, iterations
 
     res = report(store, table=int(table), checkpoints=list(checkpoints), split=split, seed=seed,
                  frames_sample=frames_sample, post_opt_iterations=iterations, smoke=smoke, keep_views=keep_views,
-                 tips=tips)
+                 tips=tips, iv=iv)
     if as_json:
         click.echo(json.dumps([{"title": t["title"], "rows": {t["labels"].get(v, v): m for v, m in
                                                                t["result"]["views"].items()}} for t in res["tasks"]],

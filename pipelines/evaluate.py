@@ -4,8 +4,9 @@ MPJPE / MPVPE (mm) and acceleration error (mm/frame^2, inside clips) use every f
 MPJPE and the acceleration error use the store's 21 joints; ``tips="ho3d"`` takes joints
 16-20 of both the view and the clean hand from HO3D's fingertip vertices instead, and
 ``tips="none"`` uses the 16 MANO joints alone, smplx's joint set (docs/formats.md, "Joints").
-The geometric metrics, intersection volume (cm^3, object voxelised solid at 2 mm, voxel
-centres inside the wrist-sealed hand), contact IoU (%, signed distance within +-2 mm)
+The geometric metrics, intersection volume (cm^3, the object's 2 mm voxels, solid or
+surface (``iv``), whose centres lie inside the wrist-sealed hand), contact IoU (%, signed
+distance within +-2 mm)
 and penetration depth (mm), cost far more per frame: they run as dask tasks over
 blocks of frames, optionally on a seeded subsample (``frames_sample``), and the
 report says how many frames they used.
@@ -26,7 +27,7 @@ from hoidata.checked import checked
 from hoidata.errors import InputError, StoreError
 from hoidata.mano import TIP_CONVENTIONS, TIP_VERTEX_IDS, with_tips
 from hoidata.meshgeom.topology import seal_wrist
-from hoidata.meshgeom.voxels import object_voxel_centres
+from hoidata.meshgeom.voxels import VOXELISATIONS, object_centres
 from hoidata.progress import progress_bar
 from .runner import dask_client, run_in_order
 
@@ -64,7 +65,7 @@ def geometric_block(task: dict) -> dict:
         for o, (ov, of) in meshes.items():
             sel = objs == o
             sv, sf = seal_wrist(v[sel], faces)
-            centres = object_voxel_centres(ov, of, task["pitch"])
+            centres = object_centres(ov, of, task["pitch"], task["iv"])
             iv[sel] = M.intersection_volumes(sv, sf, (centres, R[sel], t[sel]), pitch=task["pitch"])
             pd[sel] = M.penetration_depth(v[sel], ov, of, R[sel], t[sel])
             pc = M.contact_masks(v[sel], ov, of, task["threshold"], R[sel], t[sel])
@@ -76,7 +77,7 @@ def geometric_block(task: dict) -> dict:
 def evaluate_store(path: str | os.PathLike, *, split: str = "test", views: list[str] | None = None,
                    frames_sample: int | None = None, seed: int = 0, mano: str | os.PathLike | None = None,
                    threshold: float = 0.002, pitch: float = 0.002, block: int = 64, workers: int | None = 0,
-                   scheduler: str | None = None, tips: str = "mano") -> dict:
+                   scheduler: str | None = None, tips: str = "mano", iv: str = "solid") -> dict:
     """Metrics of each view against the clean view of ``split``.
 
     ``tips``: the fingertip convention of joints 16-20 in MPJPE and the acceleration error, a key
@@ -84,12 +85,20 @@ def evaluate_store(path: str | os.PathLike, *, split: str = "test", views: list[
     vertices of HO3D's ``handJoints3D`` tips, for the view and the clean hand alike; ``none``: the
     16 MANO joints, no tips).
 
+    ``iv``: the object's voxels the intersection volume counts inside the hand, one of
+    :data:`hoidata.meshgeom.voxels.VOXELISATIONS`: ``solid`` (its volume inside the hand) or
+    ``surface`` (the voxels its surface passes through, as ``trimesh``'s ``voxelized`` makes
+    them: the IV most papers report, about 2 mm times the object surface inside the hand;
+    docs/formats.md, "Intersection volume").
+
     Returns ``{"split", "frames", "frames_geometric", "sampled", "tips": {convention, vertex_ids},
     "views": {view: {mpjpe_mm, mpvpe_mm, iv_cm3, ciou_pct, pd_mm, accel_mm, frames, ciou_frames,
     ciou_skipped}}}``.
     """
     if tips not in TIP_CONVENTIONS:
         raise InputError(f"--tips: {tips!r} is not one of {', '.join(TIP_CONVENTIONS)}")
+    if iv not in VOXELISATIONS:
+        raise InputError(f"--iv: {iv!r} is not one of {', '.join(VOXELISATIONS)}")
     tip_ids = TIP_CONVENTIONS[tips]
     p = os.fspath(path)
     store = open_store(p, mano=mano)
@@ -141,7 +150,7 @@ def evaluate_store(path: str | os.PathLike, *, split: str = "test", views: list[
         frames = np.arange(F)
     faces = store.hand_faces
     tasks = [{"store": p, "split": split, "views": views, "frames": frames[i:i + block].tolist(),
-              "hand_faces": faces, "threshold": threshold, "pitch": pitch} for i in range(0, len(frames), block)]
+              "hand_faces": faces, "threshold": threshold, "pitch": pitch, "iv": iv} for i in range(0, len(frames), block)]
     parts: dict[str, dict[str, list]] = {v: {"iv": [], "pd": [], "ciou": []} for v in views}
     with dask_client(workers, scheduler) as client, \
             progress_bar(f"eval {split}", len(frames), unit="frames") as advance:
@@ -151,13 +160,14 @@ def evaluate_store(path: str | os.PathLike, *, split: str = "test", views: list[
                     parts[v][k].append(out[v][k])
             advance(len(tasks[i]["frames"]))
     for v in views:
-        iv, pd, ciou = (np.concatenate(parts[v][k]) for k in ("iv", "pd", "ciou"))
+        vol, pd, ciou = (np.concatenate(parts[v][k]) for k in ("iv", "pd", "ciou"))
         used = np.isfinite(ciou)
-        res[v].update(iv_cm3=float(iv.mean()), pd_mm=float(pd.mean()),
+        res[v].update(iv_cm3=float(vol.mean()), pd_mm=float(pd.mean()),
                       ciou_pct=float(ciou[used].mean()) if used.any() else float("nan"),
                       ciou_frames=int(used.sum()), ciou_skipped=int((~used).sum()))
     return {"store": p, "split": split, "frames": int(F), "frames_geometric": int(len(frames)),
             "sampled": bool(len(frames) < F), "seed": seed, "threshold_m": threshold, "pitch_m": pitch,
+            "iv_voxels": iv,
             "tips": {"convention": tips, "vertex_ids": list(tip_ids)}, "views": res}
 
 
@@ -176,7 +186,9 @@ def format_table(result: dict, labels: dict[str, str] | None = None, title: str 
                     if result["sampled"] else "")
                  + ("; MPJPE and Accel over the 16 MANO joints (no fingertips)" if tips["convention"] == "none"
                     else f"; MPJPE and Accel with {tips['convention']} fingertips (vertices "
-                    f"{', '.join(map(str, tips['vertex_ids']))})" if tips["convention"] != "mano" else ""))
+                    f"{', '.join(map(str, tips['vertex_ids']))})" if tips["convention"] != "mano" else "")
+                 + ("; IV counts the object's surface voxels (the papers' IV)"
+                    if result.get("iv_voxels") == "surface" else ""))
     lines.append(head)
     for label, m in rows:
         lines.append(f"{label:<{width}}  " + "  ".join(f"{m[key]:>12.3f}" for key, _ in COLUMNS))

@@ -30,6 +30,7 @@ from dataclasses import asdict
 from hoidata import open_store
 from hoidata import store as st
 from hoidata.errors import HoiError, InputError
+from hoidata.meshgeom.voxels import VOXELISATIONS
 from hoidata.outputs import ZARR_PARTIAL
 from hoidata.perturb import Sigmas
 from hoidata.progress import logger, progress_bar, progress_enabled
@@ -278,12 +279,14 @@ def _steps(tasks: list, table: int, checkpoints: list) -> int:
 
 def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | None = None, split: str = "test",
            seed: int = 0, frames_sample: int | None = None, post_opt_iterations: int = 200,
-           smoke: bool = False, keep_views: bool = False, tips: str = "none") -> dict:
+           smoke: bool = False, keep_views: bool = False, tips: str = "none", iv: str = "surface") -> dict:
     """Build one of the paper's tables on ``split`` of the store at ``path``.
 
     ``tips``: the joints of MPJPE and Accel as in :func:`pipelines.evaluate.evaluate_store`; the
     default ``none`` (the 16 MANO joints) is the paper's: it builds its hands with smplx's MANO,
-    whose output has no fingertips (docs/formats.md, "Joints").
+    whose output has no fingertips (docs/formats.md, "Joints"). ``iv``: the object voxels the
+    intersection volume counts, as in :func:`pipelines.evaluate.evaluate_store`; the default
+    ``surface`` is the IV the paper's numbers follow (docs/formats.md, "Intersection volume").
 
     Returns ``{"table", "store", "split", "views_kept", "tasks": [{title, labels, result}], "text"}``;
     ``result`` is :func:`pipelines.evaluate.evaluate_store`'s (metrics in mm, cm^3 and %) and
@@ -295,6 +298,8 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
     p = os.fspath(path)
     checkpoints = [os.fspath(c) for c in (checkpoints or [])]
     tasks = TASKS if table == 1 else [TASKS[-1]]
+    if iv not in VOXELISATIONS:  # before any work
+        raise InputError(f"--iv: {iv!r} is not one of {', '.join(VOXELISATIONS)}")
     g = open_store(p).split(split, needs="hoi report evaluates against the clean hand").store.group
     labels_of = {ck: _label(ck) for ck in checkpoints}  # every checkpoint checked before any work
     from hstnet.postopt import PostOptConfig
@@ -356,7 +361,7 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
                 logger.info(f"{title}: evaluating {len(views)} view{'s' if len(views) != 1 else ''} on {frames} "
                             f"frames{sample}.")
                 res = evaluate_store(work, split=split, views=views, frames_sample=frames_sample, seed=seed,
-                                     workers=0, tips=tips)
+                                     workers=0, tips=tips, iv=iv)
                 res["store"] = p
                 advance()
                 out["tasks"].append({"title": title, "labels": labels, "result": res})

@@ -20,6 +20,8 @@ from pipelines.perturb import perturb_store
 
 #: The small root's figures (test split, 323 frames), mm: MPJPE over the 16 MANO joints and MPVPE.
 POSE_03 = {"mpjpe16": 4.88, "mpvpe": 5.20}
+#: The small root's surface-voxel IV (test split, all frames), cm^3: GRAB-T (0.01), GRAB-R (0.3) (2026-12-23).
+SURFACE_IV = [0.769, 0.640]
 
 
 @pytest.fixture(scope="module")
@@ -66,12 +68,17 @@ def test_the_basis_scale_is_what_sets_the_pose_rows(views, store):
 
 def test_translation_noise_keeps_part_of_the_contact(views):
     """Grasps rest on fingertip pads: under 1 cm of translation noise part of the contact stays
-    (C-IoU was 9 % with a vertex or two of the middle phalanges touching)."""
+    (C-IoU was 9 % with a vertex or two of the middle phalanges touching). The surface-voxel IV
+    (the paper's, docs/formats.md "Intersection volume") is pinned at the small root's figures
+    and, as the paper's, hardly grows from 0.3 to 0.5 of pose noise (the solid IV: 1.40x)."""
     from pipelines.evaluate import evaluate_store
 
-    res = evaluate_store(views, split="test", views=["perturbed/t01", "perturbed/r03"], workers=0)
-    assert res["views"]["perturbed/t01"]["ciou_pct"] > 10.0
-    assert res["views"]["perturbed/r03"]["ciou_pct"] > 12.0
+    res = evaluate_store(views, split="test", views=["perturbed/t01", "perturbed/r03", "perturbed/r05"],
+                         workers=0, iv="surface")["views"]
+    assert res["perturbed/t01"]["ciou_pct"] > 10.0
+    assert res["perturbed/r03"]["ciou_pct"] > 12.0
+    np.testing.assert_allclose([res[f"perturbed/{v}"]["iv_cm3"] for v in ("t01", "r03")], SURFACE_IV, rtol=0.05)
+    assert 1.0 < res["perturbed/r05"]["iv_cm3"] / res["perturbed/r03"]["iv_cm3"] < 1.3
 
 
 def test_the_ground_truth_does_not_depend_on_the_scale(tmp_path, monkeypatch):

@@ -146,6 +146,46 @@ def test_eval_ho3d_tips_recomputed_from_plain_zarr(store, tmp_path):
     assert r.exit_code != 0 and "--tips" in r.output and "Traceback" not in r.output
 
 
+def test_surface_iv_is_the_intersect_vox_of_hand_object_papers(estore):
+    """--iv surface against the IV of obman-style evaluation code, written out with trimesh: the
+    object's ``voxelized(pitch).points`` (its surface voxels) tested by ``hand.contains``, times
+    pitch^3 (here in the object's frame, where hoi voxelises it)."""
+    import trimesh
+
+    from hoidata import open_store
+    from hoidata.geometry import to_local
+    from hoidata.meshgeom.topology import seal_wrist
+
+    r = CliRunner().invoke(cli, ["eval", str(estore), "--view", "perturbed/translation", "--iv", "surface",
+                                 "--frames-sample", "6", "--json", "--quiet"])
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.output)
+    assert res["iv_voxels"] == "surface"
+    s = open_store(estore)
+    sp = s.split("test")
+    F = sp.clean["hand/verts"].shape[0]
+    frames = np.sort(np.random.default_rng(0).choice(F, size=6, replace=False))  # the seeded sample
+    verts = sp.view("perturbed/translation")["hand/verts"][:][frames].astype(np.float64)
+    objs = sp.clean["frame/object"][:][frames]
+    R = sp.clean["object/rotation"][:][frames].astype(np.float64)
+    t = sp.clean["object/translation"][:][frames].astype(np.float64)
+    pitch, vols = 0.002, []
+    for v, o, Ri, ti in zip(verts, objs, R, t):
+        ov, of = s.object_mesh_arrays(int(o))
+        points = trimesh.Trimesh(ov, of, process=False).voxelized(pitch).points
+        hv, hf = seal_wrist(to_local(v[None], Ri[None], ti[None])[0], s.hand_faces)
+        near = points[np.all((points >= hv.min(0)) & (points <= hv.max(0)), axis=1)]  # the rest is outside
+        inside = trimesh.Trimesh(hv, hf, process=False).contains(near) if len(near) else []
+        vols.append(np.sum(inside) * pitch ** 3 * 1e6)
+    assert max(vols) > 0  # the translation noise pushes some hands into their object
+    assert res["views"]["perturbed/translation"]["iv_cm3"] == pytest.approx(np.mean(vols), abs=2 * pitch ** 3 * 1e6)
+    solid = CliRunner().invoke(cli, ["eval", str(estore), "--view", "perturbed/translation",
+                                     "--frames-sample", "6", "--json", "--quiet"])
+    assert json.loads(solid.output)["iv_voxels"] == "solid"
+    r = CliRunner().invoke(cli, ["eval", str(estore), "--iv", "hollow"])
+    assert r.exit_code != 0 and "--iv" in r.output and "Traceback" not in r.output
+
+
 def test_hand_group_records_the_tip_vertices(store):
     """The ids in each split's hand attrs are the vertices that joints 16-20 hold (plain zarr)."""
     g = zarr.open_group(str(store), mode="r")

@@ -13,7 +13,7 @@ from hoidata.geometry import pose_points, to_local
 from hoidata.meshgeom.distance import signed_distance_to_mesh
 from hoidata.meshgeom.inside import points_inside, winding_number
 from hoidata.meshgeom.topology import is_closed, seal_wrist
-from hoidata.meshgeom.voxels import object_voxel_centres
+from hoidata.meshgeom.voxels import object_surface_voxel_centres, object_voxel_centres
 
 PITCH = 0.002
 
@@ -255,6 +255,35 @@ def test_iv_of_two_spheres_matches_the_lens():
     # disjoint spheres
     v3, f3 = icosphere(r, c1 + [0.05, 0.0, 0.0], subdivisions=2)
     assert M.intersection_volume(v3, f3, v1, f1, PITCH) == 0.0
+
+
+def test_surface_voxels_of_a_box_are_its_lattice_shell():
+    # a box of half-side 5.05 pitches: its faces round to the lattice planes +-5, so trimesh's
+    # surface voxels are exactly the lattice points with max(|i|, |j|, |k|) = 5 (11^3 - 9^3)
+    v, f = box((10.1 * PITCH,) * 3, centre=(0.0, 0.0, 0.0))
+    got = object_surface_voxel_centres(v, f, PITCH)
+    ijk = np.stack(np.meshgrid(*[np.arange(-5, 6)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    shell = ijk[np.abs(ijk).max(axis=1) == 5]
+    assert len(got) == 11 ** 3 - 9 ** 3
+    assert np.array_equal(np.rint(got / PITCH).astype(int), shell[np.lexsort(shell.T[::-1])])
+    assert not got.flags.writeable
+
+
+def test_surface_iv_counts_the_shell_inside_the_hand():
+    # object: a box with faces on the lattice planes +-5 (as above); hand: a box covering the
+    # object's +x half, faces off the lattice. Counted by hand: shell points with i >= 1 whose
+    # (i, j, k) lie in the hand box
+    v, f = box((10.1 * PITCH,) * 3)
+    hv, hf = box((8.3 * PITCH, 14.3 * PITCH, 6.3 * PITCH), centre=(4.75 * PITCH, 0.0, 0.0))
+    ijk = np.stack(np.meshgrid(*[np.arange(-5, 6)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    shell = ijk[np.abs(ijk).max(axis=1) == 5] * PITCH
+    inside = np.all((shell > hv.min(0)) & (shell < hv.max(0)), axis=1).sum()
+    iv = M.intersection_volume(hv, hf, v, f, PITCH, voxels="surface")
+    assert inside > 0 and iv == pytest.approx(inside * PITCH ** 3 * 1e6, rel=1e-12)
+    # the solid IV of the same pair counts the whole overlap, more than the shell
+    assert M.intersection_volume(hv, hf, v, f, PITCH) > iv
+    with pytest.raises(ValueError, match="voxels must be one of"):
+        M.intersection_volume(hv, hf, v, f, PITCH, voxels="hollow")
 
 
 def test_iv_requires_a_closed_hand():

@@ -13,8 +13,8 @@ Modules
 * :mod:`~hoidata.meshgeom.inside`: the exact crossing predicate along vertical lines, the
   point-in-mesh test :func:`~hoidata.meshgeom.inside.points_inside` and the generalised
   winding number (the independent reference).
-* :mod:`~hoidata.meshgeom.voxels`: solid voxelisation of an object on the lattice
-  ``pitch * (i, j, k)`` and counts of its voxels inside hand meshes.
+* :mod:`~hoidata.meshgeom.voxels`: solid (and, through trimesh, surface) voxelisation of an
+  object on the lattice ``pitch * (i, j, k)`` and counts of its voxels inside hand meshes.
 * :mod:`~hoidata.meshgeom.distance`: exact closest points and signed distance (positive
   outside, negative inside: the opposite of ``trimesh.proximity.signed_distance``).
 

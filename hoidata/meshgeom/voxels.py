@@ -1,5 +1,7 @@
-"""Solid voxelisation of an object on the lattice ``pitch * (i, j, k)`` of its own frame, and
-counts of lattice centres inside hand meshes (the intersection volume's numerator).
+"""Voxelisations of an object on the lattice ``pitch * (i, j, k)`` of its own frame (solid:
+:func:`object_voxel_centres`; surface, as ``trimesh``'s ``voxelized`` makes it:
+:func:`object_surface_voxel_centres`), and counts of lattice centres inside hand meshes (the
+intersection volume's numerator).
 
 Metres throughout; lattice indices are int64. An object's grid (:func:`object_grid`) is built
 once per (mesh, pitch) and kept per process. The exact column counting is described in
@@ -17,8 +19,8 @@ from ..cache import BoundedCache, array_digest
 from .inside import build_bins, column_events, inside_binned, winding_number
 from .topology import faces_closed
 
-__all__ = ["VoxelGrid", "object_grid", "object_voxel_centres", "grid_of_centres", "voxels_inside",
-           "centres_inside"]
+__all__ = ["VoxelGrid", "object_grid", "object_voxel_centres", "object_surface_voxel_centres",
+           "VOXELISATIONS", "object_centres", "grid_of_centres", "voxels_inside", "centres_inside"]
 
 _GRID_CACHE = BoundedCache(16)
 
@@ -153,6 +155,51 @@ def object_voxel_centres(obj_verts: np.ndarray, obj_faces: np.ndarray, pitch: fl
     faces lie on lattice planes holds exactly ``volume / pitch^3`` points.
     """
     return object_grid(obj_verts, obj_faces, pitch).centres
+
+
+def _surface_ijk(verts: np.ndarray, faces: np.ndarray, pitch: float) -> np.ndarray:
+    import trimesh  # imported here: the solid path does not need it
+
+    mesh = trimesh.Trimesh(verts, faces, process=False)
+    if len(mesh.faces) == 0:
+        return np.zeros((0, 3), np.int64)
+    # voxelize_subdivide: vertices of the mesh subdivided until every edge is < pitch / 2,
+    # rounded to the lattice pitch * integers; its points are lattice points up to float error
+    ijk = np.rint(mesh.voxelized(pitch).points / pitch).astype(np.int64)
+    return np.unique(ijk, axis=0)
+
+
+def object_surface_voxel_centres(obj_verts: np.ndarray, obj_faces: np.ndarray,
+                                 pitch: float = 0.002) -> np.ndarray:
+    """Surface voxelisation of an object: the lattice points ``pitch * (i, j, k)`` (object frame)
+    of the voxels its surface passes through, as ``trimesh.Trimesh.voxelized(pitch)`` makes them
+    (trimesh >= 3: the mesh is subdivided until every edge is shorter than ``pitch / 2`` and its
+    vertices are rounded to the lattice; the voxels are not filled). ``obj_verts (V,3)`` metres,
+    ``obj_faces (F,3)``; returns ``(K, 3)`` float64 metres (read-only, sorted by ``i, j, k``),
+    cached per (mesh, pitch). It is the voxel set of the intersection volume most hand-object
+    papers report (docs/formats.md, "Intersection volume"): about ``area / pitch^2`` voxels, so
+    the volume they count inside a hand is about ``pitch`` times the object surface inside it.
+    """
+    v = np.asarray(obj_verts, dtype=np.float64)
+    f = np.asarray(obj_faces, dtype=np.int64)
+    grid = _GRID_CACHE.get(array_digest(v, f, extra=("surface-voxels", float(pitch))),
+                           lambda: _grid_from_ijk(_surface_ijk(v, f, float(pitch)), float(pitch)))
+    return grid.centres
+
+
+#: The object voxelisations an intersection volume can count (``hoi eval --iv``).
+VOXELISATIONS = ("solid", "surface")
+
+
+def object_centres(obj_verts: np.ndarray, obj_faces: np.ndarray, pitch: float = 0.002,
+                   voxels: str = "solid") -> np.ndarray:
+    """The object's voxel centres ``(K, 3)`` metres of the voxelisation ``voxels``, one of
+    :data:`VOXELISATIONS`: :func:`object_voxel_centres` or :func:`object_surface_voxel_centres`."""
+    if voxels == "solid":
+        return object_voxel_centres(obj_verts, obj_faces, pitch)
+    if voxels == "surface":
+        return object_surface_voxel_centres(obj_verts, obj_faces, pitch)
+    raise ValueError(f"voxels must be one of {', '.join(VOXELISATIONS)}, got {voxels!r}")
 
 
 def voxels_inside(grid: VoxelGrid, hand_local: np.ndarray, hand_faces: np.ndarray,
