@@ -148,7 +148,7 @@ def recorded(monkeypatch):
     monkeypatch.setattr(pipelines.prepare, "prepare_grab", record("prepare grab", {"already_complete": True}))
     monkeypatch.setattr(pipelines.prepare, "prepare_ho3d", record("prepare ho3d", {"already_complete": True}))
     monkeypatch.setattr(pipelines.evaluate, "evaluate_store", record("eval", dict(
-        split="test", frames_geometric=0, sampled=False, tips="mano", views={})))
+        split="test", frames_geometric=0, sampled=False, tips="mano", iv_voxels="solid", views={})))
     monkeypatch.setattr(pipelines.report, "report", record("report", {"tasks": [], "text": "t"}))
     monkeypatch.setattr(hstnet.train, "train", record("train", {"out": "r", "step": 0, "best_val_mpjpe_mm": 0.0}))
     return calls
