@@ -30,6 +30,7 @@ from dataclasses import asdict
 from hoidata import open_store
 from hoidata import store as st
 from hoidata.errors import HoiError, InputError
+from hoidata.features import ANCHORS
 from hoidata.meshgeom.voxels import VOXELISATIONS
 from hoidata.outputs import ZARR_PARTIAL
 from hoidata.perturb import Sigmas
@@ -37,6 +38,7 @@ from hoidata.progress import logger, progress_bar, progress_enabled
 
 from .baseline import run_baseline
 from .evaluate import evaluate_store, format_table
+from .features import compute_features
 from .perturb import perturb_store
 from .refine import refine_store
 
@@ -85,21 +87,25 @@ def _matching_perturbed(group, split: str, view: str, mode: str, sigmas: Sigmas,
         and a.get("seed") == seed
 
 
-def _label(ckpt_path: str) -> str:
-    """The row label of a checkpoint (its preset and the options that differ from the paper's);
-    the checkpoint is loaded and its model rebuilt, so a bad file fails before any view is made."""
+def _label(ckpt_path: str) -> tuple[str, str]:
+    """The row label of a checkpoint (its preset and the options that differ from the paper's)
+    and the anchor of the features it reads (Tab. 3); the checkpoint is loaded and its model
+    rebuilt, so a bad file fails before any view is made."""
     from hstnet.checkpoint import load_checkpoint, model_from_checkpoint
 
     ckpt = load_checkpoint(ckpt_path)
     model_from_checkpoint(ckpt, os.fspath(ckpt_path))
     cfg = ckpt.get("model_config", {})
+    anchor = (ckpt.get("train_config") or {}).get("anchor", "closest-vertex")
     bits = [cfg.get("preset", "?")]
+    if anchor != "closest-vertex":
+        bits.append(f"anchor={anchor}")
     for key, default in (("spatial", "hierarchical"), ("temporal", "long-short")):
         if cfg.get(key, default) != default:
             bits.append(f"{key}={cfg[key]}")
     if cfg.get("feature_dim", 3) != 3:
         bits.append(f"features={cfg['feature_dim']}")
-    return f"HST-Net [{', '.join(bits)}]"
+    return f"HST-Net [{', '.join(bits)}]", anchor
 
 
 # --------------------------------------------------------------------------- scratch store
@@ -301,7 +307,9 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
     if iv not in VOXELISATIONS:  # before any work
         raise InputError(f"--iv: {iv!r} is not one of {', '.join(VOXELISATIONS)}")
     g = open_store(p).split(split, needs="hoi report evaluates against the clean hand").store.group
-    labels_of = {ck: _label(ck) for ck in checkpoints}  # every checkpoint checked before any work
+    labels_of, anchor_of = {}, {}
+    for ck in checkpoints:  # every checkpoint checked before any work
+        labels_of[ck], anchor_of[ck] = _label(ck)
     from hstnet.postopt import PostOptConfig
 
     per_task = 1 + (len(BASELINES) if table == 1 else 0) + 2 * len(checkpoints)
@@ -344,6 +352,11 @@ def report(path: str | os.PathLike, *, table: int = 1, checkpoints: list[str] | 
                         advance()
                 for k, ck in enumerate(checkpoints):
                     rname = f"{name}-ckpt{k}"
+                    anchor = anchor_of[ck]
+                    if ANCHORS[anchor] not in open_store(work)[split].view(view):
+                        # a Tab. 3 checkpoint reads another anchor's offsets: perturb wrote the closest-vertex ones
+                        logger.info(f"{title}: computing the {anchor} features {ck} reads.")
+                        compute_features(work, view=view, anchor=anchor, splits=[split])
                     logger.info(f"{title}: refining with {ck} (post-optimisation {post_opt_iterations} iterations per "
                                 "clip).")
                     refine_store(work, checkpoint=ck, view=view, split=split, name=rname, overwrite=True,

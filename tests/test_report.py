@@ -163,14 +163,16 @@ def test_a_failure_midway_removes_the_scratch_store(user, tmp_path, sys_tmp, mon
     src, ck = user
     a = copy(src, tmp_path / "a.zarr")
     before = hashes(a)
-    # a checkpoint that reads features the report's views do not have: refine fails after the perturbation
-    other = torch.load(ck, map_location="cpu", weights_only=True)
-    other["train_config"]["anchor"] = "object-center"
-    bad = tmp_path / "other-anchor.pt"
-    torch.save(other, bad)
+    # refine fails after the perturbation with an error that names the scratch store
+    def no_features(path, **kw):
+        raise StoreError(f"{path}: view {kw['view']!r}: has no features/x_offset, which the checkpoint reads")
+
+    real_refine = R.refine_store
+    monkeypatch.setattr(R, "refine_store", no_features)
     caplog.set_level(logging.INFO, logger="hoi")
-    with pytest.raises(StoreError, match="features/object_center_offset") as err:
-        report(a, checkpoints=[str(bad)], **FAST)
+    with pytest.raises(StoreError, match="features/x_offset") as err:
+        report(a, checkpoints=[ck], **FAST)
+    monkeypatch.setattr(R, "refine_store", real_refine)
     logs = caplog.messages
     assert str(err.value).startswith(f"{a} (the report's scratch copy): view 'perturbed/b-0.01-0.3': has no ")
     assert str(sys_tmp) not in str(err.value)
@@ -190,6 +192,33 @@ def test_a_failure_midway_removes_the_scratch_store(user, tmp_path, sys_tmp, mon
         report(a, **FAST)
     assert seen == [True, True]
     assert os.listdir(sys_tmp) == [] and hashes(a) == before
+
+
+def test_table_3_refines_each_checkpoint_with_its_anchor(user, tmp_path, sys_tmp):
+    """A checkpoint trained on the object-centre offsets (Tab. 3) is refined from those offsets:
+    the report computes them on its perturbed view (which holds the closest-vertex ones) and
+    labels the row with the anchor."""
+    from pipelines.features import compute_features
+
+    src, ck = user
+    a = copy(src, tmp_path / "a.zarr")
+    compute_features(a, view="perturbed/balanced", anchor="object-center", splits=["train", "val"])
+    train(TrainConfig(store=str(a), out=str(tmp_path / "oc"), preset="tiny", steps=2, batch_size=4, val_every=100,
+                      val_windows=4, device="cpu", anchor="object-center"))
+    oc = str(tmp_path / "oc" / "best.pt")
+    res = report(a, checkpoints=[ck, oc], keep_views=True, **FAST)
+    labels = res["tasks"][0]["labels"]
+    assert labels[PRED] == "HST-Net [tiny]"
+    assert labels["predictions/b-0.01-0.3-ckpt1"] == "HST-Net [tiny, anchor=object-center]"
+    root = zarr.open_group(str(a), mode="r")
+    g = root["test"]
+    # the offsets from each perturbed vertex to the object's posed surface centroid, in numpy
+    centre = root["objects/points"][:].astype(np.float64).mean(axis=1)[g["frame/object"][:]]
+    R_, t_ = g["object/rotation"][:].astype(np.float64), g["object/translation"][:].astype(np.float64)
+    posed = np.einsum("fi,fij->fj", centre, R_) + t_
+    want = posed[:, None] - g[f"{TASK}/hand/verts"][:].astype(np.float64)
+    np.testing.assert_allclose(g[f"{TASK}/features/object_center_offset"][:], want, atol=2e-6)
+    assert g["predictions/b-0.01-0.3-ckpt1"].attrs["checkpoint"] == oc
 
 
 def test_the_scratch_store_holds_one_split_and_no_views(kept, tmp_path, sys_tmp):
