@@ -28,7 +28,7 @@ from .geometry import to_local
 from .meshgeom.distance import mesh_index, signed_distance_local
 from .meshgeom.inside import points_inside
 from .meshgeom.topology import check_finite, faces_closed
-from .meshgeom.voxels import centres_inside, grid_of_centres, object_centres, object_grid, voxels_inside
+from .meshgeom.voxels import centres_inside, grid_of_centres, object_grid, voxels_inside
 
 __all__ = [
     "mpjpe",
@@ -143,11 +143,10 @@ def intersection_volume(hand_verts: np.ndarray, hand_faces: np.ndarray, obj_vert
     """Hand-object intersection volume of one frame, cm^3.
 
     The object ``obj_verts (Vo,3)`` metres, ``obj_faces (Fo,3)`` is voxelised at ``pitch``
-    metres on the lattice of the frame it is given in (cached): ``voxels="solid"``, the voxels
-    inside it (:func:`hoidata.meshgeom.voxels.object_voxel_centres`), or ``"surface"``, the
-    voxels its surface passes through as ``trimesh``'s ``voxelized`` makes them
-    (:func:`hoidata.meshgeom.voxels.object_surface_voxel_centres`; the definition most papers'
-    IV uses, docs/formats.md). The voxel centres inside the closed hand mesh
+    metres on the lattice of the frame it is given in (cached;
+    :func:`hoidata.meshgeom.voxels.object_voxel_centres`): ``voxels="solid"``, the voxels inside
+    it, or ``"surface"``, the voxels its surface passes through as ``trimesh``'s ``voxelized``
+    makes them (the definition most papers' IV uses, docs/formats.md). The voxel centres inside the closed hand mesh
     ``hand_verts (V,3)`` (same frame), ``hand_faces (F,3)`` are counted; volume = count *
     pitch^3, in cm^3.
     """
@@ -155,10 +154,7 @@ def intersection_volume(hand_verts: np.ndarray, hand_faces: np.ndarray, obj_vert
     hv = np.asarray(hand_verts, dtype=np.float64)[None]
     check_finite("hand_verts", hv)
     check_finite("obj_verts", np.asarray(obj_verts))
-    if voxels == "solid":
-        grid = object_grid(obj_verts, obj_faces, pitch)
-    else:
-        grid = grid_of_centres(object_centres(obj_verts, obj_faces, pitch, voxels), pitch)
+    grid = object_grid(obj_verts, obj_faces, pitch, voxels)
     return float(voxels_inside(grid, hv, hand_faces)[0] * pitch ** 3 * _M3_TO_CM3)
 
 
@@ -172,7 +168,7 @@ def intersection_volumes(hand_verts: np.ndarray, hand_faces: np.ndarray, centres
     hand_faces : ``(F, 3)``.
     centres : one of
         * ``(centres_local (K,3), R (N,3,3), t (N,3))``: the object's voxel centres in its local
-          frame (:func:`hoidata.meshgeom.voxels.object_centres`, solid or surface) and its pose,
+          frame (:func:`hoidata.meshgeom.voxels.object_voxel_centres`, solid or surface) and its pose,
           ``world = local @ R + t``. The hands are mapped into the object's frame,
           ``(v - t) @ R.T``, instead of posing the centres.
         * ``(K, 3)``: centres in the hands' frame, the same for every frame.

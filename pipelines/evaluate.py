@@ -6,10 +6,9 @@ MPJPE and the acceleration error use the store's 21 joints; ``tips="ho3d"`` take
 ``tips="none"`` uses the 16 MANO joints alone, smplx's joint set (docs/formats.md, "Joints").
 The geometric metrics, intersection volume (cm^3, the object's 2 mm voxels, solid or
 surface (``iv``), whose centres lie inside the wrist-sealed hand), contact IoU (%, signed
-distance within +-2 mm)
-and penetration depth (mm), cost far more per frame: they run as dask tasks over
-blocks of frames, optionally on a seeded subsample (``frames_sample``), and the
-report says how many frames they used.
+distance within +-2 mm) and penetration depth (mm), cost far more per frame: they run as
+dask tasks over blocks of frames, optionally on a seeded subsample (``frames_sample``),
+and the report says how many frames they used.
 """
 
 from __future__ import annotations
@@ -27,7 +26,7 @@ from hoidata.checked import checked
 from hoidata.errors import InputError, StoreError
 from hoidata.mano import TIP_CONVENTIONS, TIP_VERTEX_IDS, with_tips
 from hoidata.meshgeom.topology import seal_wrist
-from hoidata.meshgeom.voxels import VOXELISATIONS, object_centres
+from hoidata.meshgeom.voxels import VOXELISATIONS, object_voxel_centres
 from hoidata.progress import progress_bar
 from .runner import dask_client, run_in_order
 
@@ -65,7 +64,7 @@ def geometric_block(task: dict) -> dict:
         for o, (ov, of) in meshes.items():
             sel = objs == o
             sv, sf = seal_wrist(v[sel], faces)
-            centres = object_centres(ov, of, task["pitch"], task["iv"])
+            centres = object_voxel_centres(ov, of, task["pitch"], task["iv"])
             iv[sel] = M.intersection_volumes(sv, sf, (centres, R[sel], t[sel]), pitch=task["pitch"])
             pd[sel] = M.penetration_depth(v[sel], ov, of, R[sel], t[sel])
             pc = M.contact_masks(v[sel], ov, of, task["threshold"], R[sel], t[sel])
@@ -91,9 +90,9 @@ def evaluate_store(path: str | os.PathLike, *, split: str = "test", views: list[
     them: the IV most papers report, about 2 mm times the object surface inside the hand;
     docs/formats.md, "Intersection volume").
 
-    Returns ``{"split", "frames", "frames_geometric", "sampled", "tips": {convention, vertex_ids},
-    "views": {view: {mpjpe_mm, mpvpe_mm, iv_cm3, ciou_pct, pd_mm, accel_mm, frames, ciou_frames,
-    ciou_skipped}}}``.
+    Returns ``{"split", "frames", "frames_geometric", "sampled", "iv_voxels", "tips": {convention,
+    vertex_ids}, "views": {view: {mpjpe_mm, mpvpe_mm, iv_cm3, ciou_pct, pd_mm, accel_mm, frames,
+    ciou_frames, ciou_skipped}}}``.
     """
     if tips not in TIP_CONVENTIONS:
         raise InputError(f"--tips: {tips!r} is not one of {', '.join(TIP_CONVENTIONS)}")

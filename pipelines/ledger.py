@@ -276,8 +276,6 @@ class Ledger:
         remove_ledger(self.store, self.name)
 
 
-
-
 def remove_partial_writes(store: str | os.PathLike) -> int:
     """Delete the temp files of writes that a killed writer left in a local store; returns how many.
 

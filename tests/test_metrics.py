@@ -13,7 +13,7 @@ from hoidata.geometry import pose_points, to_local
 from hoidata.meshgeom.distance import signed_distance_to_mesh
 from hoidata.meshgeom.inside import points_inside, winding_number
 from hoidata.meshgeom.topology import is_closed, seal_wrist
-from hoidata.meshgeom.voxels import object_surface_voxel_centres, object_voxel_centres
+from hoidata.meshgeom.voxels import object_voxel_centres
 
 PITCH = 0.002
 
@@ -261,7 +261,7 @@ def test_surface_voxels_of_a_box_are_its_lattice_shell():
     # a box of half-side 5.05 pitches: its faces round to the lattice planes +-5, so trimesh's
     # surface voxels are exactly the lattice points with max(|i|, |j|, |k|) = 5 (11^3 - 9^3)
     v, f = box((10.1 * PITCH,) * 3, centre=(0.0, 0.0, 0.0))
-    got = object_surface_voxel_centres(v, f, PITCH)
+    got = object_voxel_centres(v, f, PITCH, voxels="surface")
     ijk = np.stack(np.meshgrid(*[np.arange(-5, 6)] * 3, indexing="ij"), -1).reshape(-1, 3)
     shell = ijk[np.abs(ijk).max(axis=1) == 5]
     assert len(got) == 11 ** 3 - 9 ** 3

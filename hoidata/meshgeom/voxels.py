@@ -1,7 +1,6 @@
-"""Voxelisations of an object on the lattice ``pitch * (i, j, k)`` of its own frame (solid:
-:func:`object_voxel_centres`; surface, as ``trimesh``'s ``voxelized`` makes it:
-:func:`object_surface_voxel_centres`), and counts of lattice centres inside hand meshes (the
-intersection volume's numerator).
+"""Voxelisations of an object on the lattice ``pitch * (i, j, k)`` of its own frame (solid, or
+surface as ``trimesh``'s ``voxelized`` makes it: :func:`object_voxel_centres`), and counts of
+lattice centres inside hand meshes (the intersection volume's numerator).
 
 Metres throughout; lattice indices are int64. An object's grid (:func:`object_grid`) is built
 once per (mesh, pitch) and kept per process. The exact column counting is described in
@@ -19,10 +18,12 @@ from ..cache import BoundedCache, array_digest
 from .inside import build_bins, column_events, inside_binned, winding_number
 from .topology import faces_closed
 
-__all__ = ["VoxelGrid", "object_grid", "object_voxel_centres", "object_surface_voxel_centres",
-           "VOXELISATIONS", "object_centres", "grid_of_centres", "voxels_inside", "centres_inside"]
+__all__ = ["VoxelGrid", "VOXELISATIONS", "object_grid", "object_voxel_centres", "grid_of_centres",
+           "voxels_inside", "centres_inside"]
 
 _GRID_CACHE = BoundedCache(16)
+#: The object voxelisations an intersection volume can count (``hoi eval --iv``).
+VOXELISATIONS = ("solid", "surface")
 
 
 def _column_intervals(key: np.ndarray, z: np.ndarray, w: np.ndarray, open_top: float | None = None):
@@ -137,69 +138,51 @@ def _voxelise(verts: np.ndarray, faces: np.ndarray, pitch: float) -> VoxelGrid:
     return _grid_from_ijk(ijk, pitch)
 
 
-def object_grid(obj_verts: np.ndarray, obj_faces: np.ndarray, pitch: float) -> VoxelGrid:
-    """The solid voxelisation of the closed mesh ``obj_verts (V,3)`` metres, ``obj_faces (F,3)``
-    at ``pitch`` metres (see :func:`object_voxel_centres`), kept per process per (mesh, pitch)."""
+def _surface_voxelise(verts: np.ndarray, faces: np.ndarray, pitch: float) -> VoxelGrid:
+    import trimesh  # imported here: the solid voxelisation does not need it
+
+    if len(faces) == 0:
+        return _grid_from_ijk(np.zeros((0, 3), np.int64), pitch)
+    # trimesh's voxelize_subdivide: the mesh's vertices, subdivided until every edge is shorter
+    # than pitch / 2, rounded to the lattice pitch * integers (lattice points up to float error)
+    points = trimesh.Trimesh(verts, faces, process=False).voxelized(pitch).points
+    return _grid_from_ijk(np.unique(np.rint(points / pitch).astype(np.int64), axis=0), pitch)
+
+
+def object_grid(obj_verts: np.ndarray, obj_faces: np.ndarray, pitch: float, voxels: str = "solid") -> VoxelGrid:
+    """The voxelisation ``voxels`` (one of :data:`VOXELISATIONS`) of the mesh ``obj_verts (V,3)``
+    metres, ``obj_faces (F,3)`` at ``pitch`` metres (see :func:`object_voxel_centres`), kept per
+    process per (mesh, pitch, voxels)."""
+    if voxels not in VOXELISATIONS:
+        raise ValueError(f"voxels must be one of {', '.join(VOXELISATIONS)}, got {voxels!r}")
     v = np.asarray(obj_verts, dtype=np.float64)
     f = np.asarray(obj_faces, dtype=np.int64)
-    return _GRID_CACHE.get(array_digest(v, f, extra=("voxels", float(pitch))),
-                           lambda: _voxelise(v, f, float(pitch)))
+    build = _voxelise if voxels == "solid" else _surface_voxelise
+    return _GRID_CACHE.get(array_digest(v, f, extra=("voxels" if voxels == "solid" else "surface-voxels",
+                                                     float(pitch))),
+                           lambda: build(v, f, float(pitch)))
 
 
-def object_voxel_centres(obj_verts: np.ndarray, obj_faces: np.ndarray, pitch: float = 0.002) -> np.ndarray:
-    """Solid voxelisation of an object: the lattice points ``pitch * (i, j, k)`` (integers
-    ``i, j, k``, in the object's own frame) inside the closed mesh ``obj_verts (V,3)`` metres,
-    ``obj_faces (F,3)``. Returns ``(K, 3)`` float64 metres (read-only, sorted by ``i, j, k``),
-    cached per (mesh, pitch). Points exactly on the surface follow a fixed tie rule (a point is
-    inside iff it is inside after an infinitesimal shift by ``(+e, +e^2, -e^3)``), so a box whose
-    faces lie on lattice planes holds exactly ``volume / pitch^3`` points.
-    """
-    return object_grid(obj_verts, obj_faces, pitch).centres
-
-
-def _surface_ijk(verts: np.ndarray, faces: np.ndarray, pitch: float) -> np.ndarray:
-    import trimesh  # imported here: the solid path does not need it
-
-    mesh = trimesh.Trimesh(verts, faces, process=False)
-    if len(mesh.faces) == 0:
-        return np.zeros((0, 3), np.int64)
-    # voxelize_subdivide: vertices of the mesh subdivided until every edge is < pitch / 2,
-    # rounded to the lattice pitch * integers; its points are lattice points up to float error
-    ijk = np.rint(mesh.voxelized(pitch).points / pitch).astype(np.int64)
-    return np.unique(ijk, axis=0)
-
-
-def object_surface_voxel_centres(obj_verts: np.ndarray, obj_faces: np.ndarray,
-                                 pitch: float = 0.002) -> np.ndarray:
-    """Surface voxelisation of an object: the lattice points ``pitch * (i, j, k)`` (object frame)
-    of the voxels its surface passes through, as ``trimesh.Trimesh.voxelized(pitch)`` makes them
-    (trimesh >= 3: the mesh is subdivided until every edge is shorter than ``pitch / 2`` and its
-    vertices are rounded to the lattice; the voxels are not filled). ``obj_verts (V,3)`` metres,
+def object_voxel_centres(obj_verts: np.ndarray, obj_faces: np.ndarray, pitch: float = 0.002,
+                         voxels: str = "solid") -> np.ndarray:
+    """Voxelisation of an object on the lattice ``pitch * (i, j, k)`` (integers ``i, j, k``, in the
+    object's own frame): the lattice points of its voxels. ``obj_verts (V,3)`` metres,
     ``obj_faces (F,3)``; returns ``(K, 3)`` float64 metres (read-only, sorted by ``i, j, k``),
-    cached per (mesh, pitch). It is the voxel set of the intersection volume most hand-object
+    cached per (mesh, pitch, voxels).
+
+    ``voxels="solid"``: the lattice points inside the closed mesh. Points exactly on the
+    surface follow a fixed tie rule (a point is inside iff it is inside after an infinitesimal
+    shift by ``(+e, +e^2, -e^3)``), so a box whose faces lie on lattice planes holds exactly
+    ``volume / pitch^3`` points.
+
+    ``voxels="surface"``: the voxels the surface passes through, as
+    ``trimesh.Trimesh.voxelized(pitch)`` makes them (trimesh >= 3: the mesh is subdivided until
+    every edge is shorter than ``pitch / 2`` and its vertices are rounded to the lattice; the
+    voxels are not filled). It is the voxel set of the intersection volume most hand-object
     papers report (docs/formats.md, "Intersection volume"): about ``area / pitch^2`` voxels, so
     the volume they count inside a hand is about ``pitch`` times the object surface inside it.
     """
-    v = np.asarray(obj_verts, dtype=np.float64)
-    f = np.asarray(obj_faces, dtype=np.int64)
-    grid = _GRID_CACHE.get(array_digest(v, f, extra=("surface-voxels", float(pitch))),
-                           lambda: _grid_from_ijk(_surface_ijk(v, f, float(pitch)), float(pitch)))
-    return grid.centres
-
-
-#: The object voxelisations an intersection volume can count (``hoi eval --iv``).
-VOXELISATIONS = ("solid", "surface")
-
-
-def object_centres(obj_verts: np.ndarray, obj_faces: np.ndarray, pitch: float = 0.002,
-                   voxels: str = "solid") -> np.ndarray:
-    """The object's voxel centres ``(K, 3)`` metres of the voxelisation ``voxels``, one of
-    :data:`VOXELISATIONS`: :func:`object_voxel_centres` or :func:`object_surface_voxel_centres`."""
-    if voxels == "solid":
-        return object_voxel_centres(obj_verts, obj_faces, pitch)
-    if voxels == "surface":
-        return object_surface_voxel_centres(obj_verts, obj_faces, pitch)
-    raise ValueError(f"voxels must be one of {', '.join(VOXELISATIONS)}, got {voxels!r}")
+    return object_grid(obj_verts, obj_faces, pitch, voxels).centres
 
 
 def voxels_inside(grid: VoxelGrid, hand_local: np.ndarray, hand_faces: np.ndarray,
