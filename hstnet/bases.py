@@ -9,8 +9,8 @@ reasons and measurements are in docs/hstnet.md, "What the decoder's output is ad
 - ``base="lowpass"`` - added to a Gaussian low-pass of h_i over the window's frames
   (``base_sigma`` frames).
 - ``base="mix"`` - added to a softmax-weighted mix of the ``decoder_lowpass`` tracks and the
-  window mean; the weights come from :class:`MixGate` (per window) plus one logit per
-  candidate from the decoder's head (per vertex and frame).
+  window mean; the weights come from :class:`MixGate` (per window, or per frame with
+  ``gate="frame"``) plus one logit per candidate from the decoder's head (per vertex and frame).
 
 Independently of the base, ``decoder_lowpass`` gives the decoder, per vertex and per sigma,
 how far it is from its own low-passed track (in units of 1 cm); with ``base="mix"`` the
@@ -30,6 +30,8 @@ from torch.nn import functional as F
 
 #: The values of ``HSTNetConfig.base``.
 BASES = ("none", "input", "lowpass", "mix")
+#: The values of ``HSTNetConfig.gate``: what one set of the mix's gate logits covers.
+GATES = ("window", "frame")
 
 
 def gaussian_lowpass(x: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -45,25 +47,34 @@ def gaussian_lowpass(x: torch.Tensor, sigma: float) -> torch.Tensor:
 
 
 class MixGate(nn.Module):
-    """Per window, how much to smooth: logits over the candidate tracks from how far each
-    low-pass departs from the window mean (mean over frames and vertices, in cm, and its
-    log). A still hand's low-passes all sit on its mean (only noise is left), a moving
-    hand's do not; a small MLP on these few numbers tells the two apart far sooner than
-    the per-vertex decoder learns it (docs/hstnet.md)."""
+    """How much to smooth: logits over the candidate tracks from how far each low-pass
+    departs from the window mean (mean over vertices, in cm, and its log). A still hand's
+    low-passes all sit on its mean (only noise is left), a moving hand's do not; a small MLP
+    on these few numbers tells the two apart far sooner than the per-vertex decoder learns
+    it (docs/hstnet.md).
 
-    def __init__(self, n_lowpass: int, n_tracks: int, to_cm: float, hidden: int = 32):
+    ``per_frame=False``: one set of logits per window, from the departures averaged over its
+    frames, ``(B, K)``. ``per_frame=True``: one per frame, ``(B, T, K)``, from the frame's own
+    departures beside the window's, so a window that holds both a reach and a still grasp
+    can smooth each part as it needs."""
+
+    def __init__(self, n_lowpass: int, n_tracks: int, to_cm: float, hidden: int = 32, per_frame: bool = False):
         super().__init__()
         self.to_cm = to_cm  # normalised units -> cm
-        self.mlp = nn.Sequential(nn.Linear(2 * n_lowpass, hidden), nn.ReLU(), nn.Linear(hidden, n_tracks))
+        self.per_frame = per_frame
+        n_in = (4 if per_frame else 2) * n_lowpass
+        self.mlp = nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, n_tracks))
         nn.init.zeros_(self.mlp[-1].weight)
         nn.init.zeros_(self.mlp[-1].bias)
 
     def forward(self, tracks: list[torch.Tensor]) -> torch.Tensor:
         # tracks: the low-passes then the window mean, each (B, T, V, 3) in normalised units
         mean = tracks[-1]
-        spread = torch.stack([(tr - mean).norm(dim=-1).mean(dim=(1, 2)) for tr in tracks[:-1]], dim=-1)
-        spread = spread * self.to_cm
-        return self.mlp(torch.cat([spread, spread.clamp_min(1e-4).log()], dim=-1))  # (B, K)
+        per_frame = torch.stack([(tr - mean).norm(dim=-1).mean(dim=2) for tr in tracks[:-1]], dim=-1) * self.to_cm
+        spread = per_frame.mean(dim=1)                                         # (B, n_lowpass)
+        if self.per_frame:
+            spread = torch.cat([per_frame, spread[:, None].expand_as(per_frame)], dim=-1)  # (B, T, 2 n_lowpass)
+        return self.mlp(torch.cat([spread, spread.clamp_min(1e-4).log()], dim=-1))  # (B, K) or (B, T, K)
 
 
 class Tracks(NamedTuple):
@@ -87,7 +98,8 @@ class CorrectionBase:
     :meth:`gate` and registered on the network, which passes it back to :meth:`add`.
     """
 
-    def __init__(self, base: str, base_sigma: float | None, decoder_lowpass: tuple, scale: float):
+    def __init__(self, base: str, base_sigma: float | None, decoder_lowpass: tuple, scale: float,
+                 gate: str = "window"):
         if base not in BASES:
             raise ValueError(f"base must be one of {', '.join(BASES)}, got {base!r}")
         if base == "lowpass" and not (isinstance(base_sigma, (int, float)) and base_sigma > 0):
@@ -96,9 +108,11 @@ class CorrectionBase:
             raise ValueError(f"base_sigma is used only with base='lowpass', not base={base!r}")
         if any(not sg > 0 for sg in decoder_lowpass):
             raise ValueError(f"decoder_lowpass sigmas must be > 0 (frames), got {list(decoder_lowpass)}")
+        if gate not in GATES:
+            raise ValueError(f"gate must be one of {', '.join(GATES)}, got {gate!r}")
         if base == "mix" and not decoder_lowpass:
             raise ValueError("base='mix' needs at least one decoder_lowpass sigma (its candidates)")
-        self.base, self.sigma, self.lowpass = base, base_sigma, tuple(decoder_lowpass)
+        self.base, self.sigma, self.lowpass, self.gate_kind = base, base_sigma, tuple(decoder_lowpass), gate
         self.to_cm = scale / 0.01  # normalised units -> cm
         #: tracks the decoder reads beside R (3 channels each)
         self.n_tracks = len(self.lowpass) + (1 if base == "mix" else 0)
@@ -106,8 +120,10 @@ class CorrectionBase:
         self.n_logits = self.n_tracks if base == "mix" else 0
 
     def gate(self) -> MixGate | None:
-        """The learned per-window gate of ``base="mix"`` (zero-initialised: an even mix), else None."""
-        return MixGate(len(self.lowpass), self.n_tracks, self.to_cm) if self.base == "mix" else None
+        """The learned gate of ``base="mix"`` (zero-initialised: an even mix), else None."""
+        if self.base != "mix":
+            return None
+        return MixGate(len(self.lowpass), self.n_tracks, self.to_cm, per_frame=self.gate_kind == "frame")
 
     def tracks(self, x: torch.Tensor) -> Tracks:
         """The low-passes of ``x (B, T, V, 3)``, each sigma computed once (``base_sigma`` is
@@ -133,7 +149,8 @@ class CorrectionBase:
         head's per-vertex, per-frame ones (both zero-initialised: an even mix to start).
         """
         if self.base == "mix":
-            logits = out[..., 3:] + gate(tracks.decoder)[:, None, None, :]
+            g = gate(tracks.decoder)                                        # (B, K) or (B, T, K)
+            logits = out[..., 3:] + (g[:, None, None, :] if g.dim() == 2 else g[:, :, None, :])
             w = torch.softmax(logits, dim=-1)
             return out[..., :3] + (torch.stack(tracks.decoder, dim=-1) * w[..., None, :]).sum(dim=-1)
         if self.base == "none":

@@ -66,6 +66,7 @@ class HSTNetConfig:
     base: str = "input"                    # none | input | lowpass | mix: what the decoder's output is added to (bases.py)
     base_sigma: float | None = None        # frames; base="lowpass" only: the sigma of its Gaussian low-pass
     decoder_lowpass: tuple = ()            # frames; per sigma, the decoder also reads (low-passed h_i - h_i)
+    gate: str = "window"                   # window | frame: base="mix" only, the gate's logits per window or per frame
     scale: float = 0.1                     # metres per normalised unit
     frame: str = "window"                  # window: centred per window; object: each frame in the object's frame
     norm: bool = True                      # LayerNorm in the shared point MLPs
@@ -328,7 +329,7 @@ class HSTNet(nn.Module):
             raise ValueError(f"spatial must be hierarchical or pointnet, got {cfg.spatial!r}")
         self.spatial = enc(cfg, in_dim, template)
         self.temporal = HierarchicalTemporalEncoder(cfg)
-        self.base = CorrectionBase(cfg.base, cfg.base_sigma, cfg.decoder_lowpass, cfg.scale)
+        self.base = CorrectionBase(cfg.base, cfg.base_sigma, cfg.decoder_lowpass, cfg.scale, cfg.gate)
         self.decoder = ReconstructionDecoder(cfg, in_dim + 3 * self.base.n_tracks, 3 + self.base.n_logits)
         self.mix_gate = self.base.gate()  # base="mix" only (None: no parameters)
 

@@ -176,6 +176,35 @@ def test_base_mix_starts_as_even_mix_and_can_pick_the_window_mean(template):
     np.testing.assert_allclose(out[0].numpy(), tracks[-1], atol=1e-9)
 
 
+def test_frame_gate_reads_each_frames_departures_and_weighs_each_frame(template):
+    """gate='frame': the gate's inputs are, per frame, each low-pass's mean distance (cm) from
+    the window mean beside the window's average of it (numpy, object frame); its (B, T, K)
+    logits weigh each frame's candidates: the window mean for the first half, sigma 1 after."""
+    from scipy.ndimage import gaussian_filter1d
+
+    cfg = preset("tiny", gate="frame")
+    net = HSTNet(cfg, template).double().eval()
+    x = torch.randn(1, 30, 778, 3, dtype=torch.float64) * 0.05
+    R, t = (a.double() for a in _pose(1, 30, random=True))
+    xn, Rn, tn = x[0].numpy(), R[0].numpy(), t[0].numpy()
+    local = np.einsum("fvj,fij->fvi", xn - tn[:, None], Rn)
+    lows = [gaussian_filter1d(local, sg, axis=0, mode="nearest") for sg in cfg.decoder_lowpass]
+    dep = np.stack([np.linalg.norm(lo - local.mean(axis=0), axis=-1).mean(axis=-1) for lo in lows], -1) * 100  # (T, 4) cm
+    feats = np.concatenate([dep, np.broadcast_to(dep.mean(axis=0), dep.shape)], -1)
+    seen = {}
+    pick = torch.zeros(1, 30, len(cfg.decoder_lowpass) + 1, dtype=torch.float64)
+    pick[0, :15, -1], pick[0, 15:, 0] = 80.0, 80.0
+    hooks = [net.mix_gate.mlp.register_forward_hook(lambda m, i, o: seen.setdefault("in", i[0])),
+             net.mix_gate.register_forward_hook(lambda m, i, o: pick)]
+    with torch.no_grad():
+        out = net(x, torch.zeros_like(x), torch.zeros(1, 3, dtype=torch.float64), R, t)
+    for h in hooks:
+        h.remove()
+    np.testing.assert_allclose(seen["in"][0].numpy(), np.concatenate([feats, np.log(feats)], -1), rtol=1e-9)
+    want = np.concatenate([np.broadcast_to(local.mean(axis=0), local.shape)[:15], lows[0][15:]])
+    np.testing.assert_allclose(out[0].numpy(), np.einsum("fvi,fij->fvj", want, Rn) + tn[:, None], atol=1e-9)
+
+
 @pytest.mark.parametrize("overrides, message", [
     ({"base": "mix", "decoder_lowpass": ()}, "base='mix' needs at least one decoder_lowpass"),
     ({"base": "lowpass"}, "base='lowpass' needs base_sigma > 0"),
@@ -184,6 +213,7 @@ def test_base_mix_starts_as_even_mix_and_can_pick_the_window_mean(template):
     ({"base": "input", "base_sigma": 4.0}, "base_sigma is used only with base='lowpass'"),
     ({"base": "residual"}, "base must be one of none, input, lowpass, mix"),
     ({"decoder_lowpass": (1.0, 0.0)}, "decoder_lowpass sigmas must be > 0"),
+    ({"gate": "vertex"}, "gate must be one of window, frame"),
 ])
 def test_base_parameters_are_checked(template, overrides, message):
     with pytest.raises(ValueError, match=re.escape(message)):
