@@ -336,6 +336,14 @@ class HSTNet(nn.Module):
     #: forward() also takes the object's per-frame pose (see :func:`run_model`)
     uses_object_pose = True
 
+    def window_for(self, length: int) -> int | None:
+        """The longest window of at most ``length`` frames the network takes: up to its
+        ``window`` and a whole number of short-term bins (``hstnet.refine`` uses it for clips
+        shorter than the training window); None when ``length`` is under one bin."""
+        w = min(int(length), self.cfg.window)
+        w -= w % self.cfg.bin_size
+        return w or None
+
     def normalise(self, verts: torch.Tensor, feat: torch.Tensor, centre: torch.Tensor,
                   rotation: torch.Tensor | None = None, translation: torch.Tensor | None = None):
         """Metres -> the network's frame, divided by ``scale``.

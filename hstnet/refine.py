@@ -1,7 +1,9 @@
 """Run a trained refiner over whole clips: overlapping windows, blended.
 
 Windows of T frames every ``stride`` frames cover each clip; the last window is moved
-to end exactly at the clip's end, so every frame is covered. Overlapping predictions
+to end exactly at the clip's end, so every frame is covered. A clip shorter than T is
+refined with the longest window the model takes (``HSTNet.window_for``: a whole number
+of its short-term bins), e.g. a 47-frame clip with 45-frame windows by a T = 120 model. Overlapping predictions
 are averaged with a weight that peaks at the window's centre (a window's edge frames
 see only one side of their context); the weights are normalised per frame, so a
 constant prediction blends to exactly that constant.
@@ -44,7 +46,7 @@ def blend(preds: np.ndarray, starts: np.ndarray, length: int) -> np.ndarray:
 def refine_clip(model, verts_in: np.ndarray, feat_in: np.ndarray, centres: np.ndarray, window: int,
                 stride: int, batch_size: int = 16, device: str | torch.device = "cpu",
                 rotation: np.ndarray | None = None, translation: np.ndarray | None = None) -> np.ndarray:
-    """Coarse refined vertices ``(L, 778, 3)`` for one clip.
+    """Coarse refined vertices ``(L, 778, 3)`` for one clip (``L < window``: see the module doc).
 
     ``verts_in (L,778,3)`` and ``feat_in (L,778,F)`` metres are the view's inputs,
     ``centres (L,3)`` the object's posed centroid per frame (each window is centred on
@@ -54,6 +56,11 @@ def refine_clip(model, verts_in: np.ndarray, feat_in: np.ndarray, centres: np.nd
     from .model import run_model
 
     L = len(verts_in)
+    if L < window:  # a clip shorter than the training window: the longest window the model takes, if any
+        shorter = getattr(getattr(model, "module", model), "window_for", lambda n: None)(L)
+        if shorter is None:
+            raise ValueError(f"clip of {L} frames is shorter than the window ({window})")
+        window = shorter
     starts = clip_window_starts(L, window, stride)
     preds = []
     for i in range(0, len(starts), batch_size):

@@ -31,6 +31,36 @@ def test_windows_cover_every_clip_frame():
         clip_window_starts(29, 30, 15)
 
 
+def test_a_clip_shorter_than_the_window_gets_the_longest_window_the_model_takes():
+    """A T = 60 HST-Net refines a 47-frame clip with 45-frame windows (9 short-term bins);
+    with a zero head and base='input' its output is its input, so every frame is covered
+    once blended. A model without ``window_for`` keeps the error."""
+    from scipy.spatial.transform import Rotation
+
+    from hstnet.model import HSTNet, preset
+
+    rng = np.random.default_rng(0)
+    net = HSTNet(preset("tiny", window=60, base="input", decoder_lowpass=()),
+                 rng.normal(size=(778, 3)).astype(np.float32) * 0.03).eval()
+    assert (net.window_for(47), net.window_for(200), net.window_for(4)) == (45, 60, None)
+    seen = []
+    net.temporal.register_forward_hook(lambda m, i, o: seen.append(tuple(i[0].shape)))
+    verts = rng.normal(size=(47, 778, 3)).astype(np.float32) * 0.05
+    R = Rotation.random(47, random_state=1).as_matrix().astype(np.float32)
+    t = rng.normal(size=(47, 3)).astype(np.float32) * 0.1
+    out = refine_clip(net, verts, np.zeros_like(verts), np.zeros((47, 3), np.float32), 60, 15,
+                      rotation=R, translation=t)
+    assert [s[1] for s in seen] == [45] and seen[0][0] == len(clip_window_starts(47, 45, 15)) == 2
+    np.testing.assert_allclose(out, verts, atol=1e-5)
+
+    class Fixed(torch.nn.Module):
+        def forward(self, v, f, c):
+            return v
+
+    with pytest.raises(ValueError, match="clip of 20 frames is shorter than the window \\(30\\)"):
+        refine_clip(Fixed(), verts[:20], verts[:20], np.zeros((20, 3), np.float32), 30, 15)
+
+
 def test_blending_is_exact_on_a_constant():
     starts = clip_window_starts(77, 30, 15)
     preds = np.full((len(starts), 30, 778, 3), 0.123, np.float32)
