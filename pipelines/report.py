@@ -100,7 +100,7 @@ def _label(ckpt_path: str) -> tuple[str, str]:
     bits = [cfg.get("preset", "?")]
     if anchor != "closest-vertex":
         bits.append(f"anchor={anchor}")
-    for key, default in (("spatial", "hierarchical"), ("temporal", "long-short")):
+    for key, default in (("spatial", "hierarchical"), ("temporal", "long-short"), ("window", 30), ("gate", "window")):
         if cfg.get(key, default) != default:
             bits.append(f"{key}={cfg[key]}")
     if cfg.get("feature_dim", 3) != 3:

@@ -194,6 +194,24 @@ def test_a_failure_midway_removes_the_scratch_store(user, tmp_path, sys_tmp, mon
     assert os.listdir(sys_tmp) == [] and hashes(a) == before
 
 
+def test_row_labels_name_what_differs_from_the_paper(tmp_path):
+    """Checkpoints that differ in window or gate get rows that say so (Table 1 at T = 120)."""
+    import torch
+
+    from hoidata.synth.hand_model import build_hand_arrays
+    from hstnet.model import HSTNet, preset
+    from pipelines.report import _label
+
+    template = torch.as_tensor(build_hand_arrays()["v_template"], dtype=torch.float32)
+    for overrides, want in (({}, "HST-Net [tiny]"), ({"window": 120, "gate": "frame"},
+                                                     "HST-Net [tiny, window=120, gate=frame]")):
+        cfg = preset("tiny", **overrides)
+        path = tmp_path / "ck.pt"
+        torch.save({"model_name": "hstnet", "model_config": {**cfg.to_dict(), "preset": "tiny"},
+                    "model": HSTNet(cfg, template).state_dict(), "template": template}, path)
+        assert _label(path) == (want, "closest-vertex")
+
+
 def test_table_3_refines_each_checkpoint_with_its_anchor(user, tmp_path, sys_tmp):
     """A checkpoint trained on the object-centre offsets (Tab. 3) is refined from those offsets:
     the report computes them on its perturbed view (which holds the closest-vertex ones) and
