@@ -38,9 +38,8 @@ def coarse_mpvpe(store_path: str, view: str, checkpoint: str, split: str = "test
     model = model_from_checkpoint(ckpt, checkpoint).eval()
     window = int(ckpt["model_config"].get("window", 30))
     feat_name = ANCHORS[(ckpt.get("train_config") or {}).get("anchor", "closest-vertex")]
-    cs, cl = clean["clips/start"][:], clean["clips/length"][:]
     clips = []
-    for a, n in zip(cs, cl):
+    for a, n in zip(*sp.clips):
         sl = slice(int(a), int(a + n))
         R = clean["object/rotation"][sl].astype(np.float64)
         t = clean["object/translation"][sl].astype(np.float64)

@@ -33,9 +33,12 @@ from scipy.ndimage import gaussian_filter1d
 
 from hoidata import open_store
 from hoidata.geometry import to_local
-from hstnet.refine import blend, clip_window_starts
+from hstnet.model import PRESETS
+from hstnet.refine import blend, clip_window_starts, longest_window
 
-GATE_SIGMAS = (1.0, 2.0, 4.0, 8.0)  # the tiny preset's decoder_lowpass; the window mean is the fifth track
+#: the candidates the tiny preset mixes: its decoder_lowpass sigmas, then the window mean
+GATE_SIGMAS = PRESETS["tiny"].decoder_lowpass
+BIN_SIZE = PRESETS["tiny"].bin_size
 
 
 def window_candidates(x: np.ndarray, idx: np.ndarray) -> list[np.ndarray]:
@@ -48,7 +51,7 @@ def window_candidates(x: np.ndarray, idx: np.ndarray) -> list[np.ndarray]:
 
 def oracle_gate(x: np.ndarray, gt: np.ndarray, window: int, stride: int, per_frame: bool) -> np.ndarray:
     """Blended oracle-gated estimate ``(L, V, 3)`` of one clip (``x``, ``gt`` in the object's frame)."""
-    window = min(window, len(x))  # a clip shorter than the window is one window
+    window = longest_window(len(x), window, BIN_SIZE)  # a shorter clip: as hoi refine windows it
     starts = clip_window_starts(len(x), window, stride)
     idx = starts[:, None] + np.arange(window)[None]
     g = gt[idx]

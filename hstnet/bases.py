@@ -54,7 +54,7 @@ class MixGate(nn.Module):
     it (docs/hstnet.md).
 
     ``per_frame=False``: one set of logits per window, from the departures averaged over its
-    frames, ``(B, K)``. ``per_frame=True``: one per frame, ``(B, T, K)``, from the frame's own
+    frames, ``(B, 1, K)``. ``per_frame=True``: one per frame, ``(B, T, K)``, from the frame's own
     departures beside the window's, so a window that holds both a reach and a still grasp
     can smooth each part as it needs."""
 
@@ -71,10 +71,10 @@ class MixGate(nn.Module):
         # tracks: the low-passes then the window mean, each (B, T, V, 3) in normalised units
         mean = tracks[-1]
         per_frame = torch.stack([(tr - mean).norm(dim=-1).mean(dim=2) for tr in tracks[:-1]], dim=-1) * self.to_cm
-        spread = per_frame.mean(dim=1)                                         # (B, n_lowpass)
+        spread = per_frame.mean(dim=1, keepdim=True)                           # (B, 1, n_lowpass)
         if self.per_frame:
-            spread = torch.cat([per_frame, spread[:, None].expand_as(per_frame)], dim=-1)  # (B, T, 2 n_lowpass)
-        return self.mlp(torch.cat([spread, spread.clamp_min(1e-4).log()], dim=-1))  # (B, K) or (B, T, K)
+            spread = torch.cat([per_frame, spread.expand_as(per_frame)], dim=-1)  # (B, T, 2 n_lowpass)
+        return self.mlp(torch.cat([spread, spread.clamp_min(1e-4).log()], dim=-1))  # (B, 1 or T, K)
 
 
 class Tracks(NamedTuple):
@@ -149,8 +149,7 @@ class CorrectionBase:
         head's per-vertex, per-frame ones (both zero-initialised: an even mix to start).
         """
         if self.base == "mix":
-            g = gate(tracks.decoder)                                        # (B, K) or (B, T, K)
-            logits = out[..., 3:] + (g[:, None, None, :] if g.dim() == 2 else g[:, :, None, :])
+            logits = out[..., 3:] + gate(tracks.decoder)[:, :, None, :]     # gate: (B, 1 or T, K)
             w = torch.softmax(logits, dim=-1)
             return out[..., :3] + (torch.stack(tracks.decoder, dim=-1) * w[..., None, :]).sum(dim=-1)
         if self.base == "none":

@@ -340,9 +340,9 @@ class HSTNet(nn.Module):
         """The longest window of at most ``length`` frames the network takes: up to its
         ``window`` and a whole number of short-term bins (``hstnet.refine`` uses it for clips
         shorter than the training window); None when ``length`` is under one bin."""
-        w = min(int(length), self.cfg.window)
-        w -= w % self.cfg.bin_size
-        return w or None
+        from .refine import longest_window
+
+        return longest_window(length, self.cfg.window, self.cfg.bin_size)
 
     def normalise(self, verts: torch.Tensor, feat: torch.Tensor, centre: torch.Tensor,
                   rotation: torch.Tensor | None = None, translation: torch.Tensor | None = None):

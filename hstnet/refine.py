@@ -15,6 +15,14 @@ import numpy as np
 import torch
 
 
+def longest_window(length: int, window: int, bin_size: int) -> int | None:
+    """The longest window of at most ``length`` frames for a model of ``window`` frames whose
+    windows are whole bins of ``bin_size`` frames; None when ``length`` is under one bin."""
+    w = min(int(length), int(window))
+    w -= w % int(bin_size)
+    return w or None
+
+
 def clip_window_starts(length: int, window: int, stride: int) -> np.ndarray:
     """Window starts covering ``[0, length)``: every ``stride``, plus one ending at the clip end."""
     if length < window:
