@@ -10,7 +10,7 @@ reasons and measurements are in docs/hstnet.md, "What the decoder's output is ad
   (``base_sigma`` frames).
 - ``base="mix"`` - added to a softmax-weighted mix of the ``decoder_lowpass`` tracks and the
   window mean; the weights come from :class:`MixGate` (per window, or per frame with
-  ``gate="frame"``) plus one logit per candidate from the decoder's head (per vertex and frame).
+  ``gate="frame"`` or ``"temporal"``) plus one logit per candidate from the decoder's head (per vertex and frame).
 
 Independently of the base, ``decoder_lowpass`` gives the decoder, per vertex and per sigma,
 how far it is from its own low-passed track (in units of 1 cm); with ``base="mix"`` the
@@ -31,7 +31,7 @@ from torch.nn import functional as F
 #: The values of ``HSTNetConfig.base``.
 BASES = ("none", "input", "lowpass", "mix")
 #: The values of ``HSTNetConfig.gate``: what one set of the mix's gate logits covers.
-GATES = ("window", "frame")
+GATES = ("window", "frame", "temporal")
 
 
 def gaussian_lowpass(x: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -53,17 +53,34 @@ class MixGate(nn.Module):
     on these few numbers tells the two apart far sooner than the per-vertex decoder learns
     it (docs/hstnet.md).
 
-    ``per_frame=False``: one set of logits per window, from the departures averaged over its
-    frames, ``(B, 1, K)``. ``per_frame=True``: one per frame, ``(B, T, K)``, from the frame's own
+    ``kind="window"``: one set of logits per window, from the departures averaged over its
+    frames, ``(B, 1, K)``. ``kind="frame"``: one per frame, ``(B, T, K)``, from the frame's own
     departures beside the window's, so a window that holds both a reach and a still grasp
-    can smooth each part as it needs."""
+    can smooth each part as it needs. ``kind="temporal"``: one per frame, from those inputs
+    and the speed of the mean vertex of the low-passes ``speed_of`` (indices into ``tracks``;
+    mm/frame, and its log), read over the frame's neighbours (two convolutions of 9 frames
+    along time, 17 frames seen): a frame's own departures are as noisy as the frame, its
+    neighbours' say whether the hand is moving.
+    """
 
-    def __init__(self, n_lowpass: int, n_tracks: int, to_cm: float, hidden: int = 32, per_frame: bool = False):
+    def __init__(self, n_lowpass: int, n_tracks: int, to_cm: float, hidden: int = 32, kind: str = "window",
+                 speed_of: tuple = ()):
         super().__init__()
+        if kind not in GATES:
+            raise ValueError(f"gate must be one of {', '.join(GATES)}, got {kind!r}")
         self.to_cm = to_cm  # normalised units -> cm
-        self.per_frame = per_frame
-        n_in = (4 if per_frame else 2) * n_lowpass
-        self.mlp = nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, n_tracks))
+        self.kind = kind
+        if kind == "temporal":
+            act = nn.SiLU  # smooth: a ReLU net on these unnormalised inputs died in some short runs
+            conv = dict(kernel_size=9, padding=4, padding_mode="replicate")
+            if not speed_of:
+                raise ValueError("gate='temporal' needs the indices of the low-passes whose speed it reads")
+            self.speed_of = tuple(speed_of)
+            self.mlp = nn.Sequential(nn.Conv1d(4 * n_lowpass + 2 * len(self.speed_of), hidden, **conv), act(),
+                                     nn.Conv1d(hidden, hidden, **conv), act(), nn.Conv1d(hidden, n_tracks, 1))
+        else:
+            n_in = (4 if kind == "frame" else 2) * n_lowpass
+            self.mlp = nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, n_tracks))
         nn.init.zeros_(self.mlp[-1].weight)
         nn.init.zeros_(self.mlp[-1].bias)
 
@@ -72,9 +89,17 @@ class MixGate(nn.Module):
         mean = tracks[-1]
         per_frame = torch.stack([(tr - mean).norm(dim=-1).mean(dim=2) for tr in tracks[:-1]], dim=-1) * self.to_cm
         spread = per_frame.mean(dim=1, keepdim=True)                           # (B, 1, n_lowpass)
-        if self.per_frame:
-            spread = torch.cat([per_frame, spread.expand_as(per_frame)], dim=-1)  # (B, T, 2 n_lowpass)
-        return self.mlp(torch.cat([spread, spread.clamp_min(1e-4).log()], dim=-1))  # (B, 1 or T, K)
+        if self.kind == "window":
+            return self.mlp(torch.cat([spread, spread.clamp_min(1e-4).log()], dim=-1))  # (B, 1, K)
+        spread = torch.cat([per_frame, spread.expand_as(per_frame)], dim=-1)  # (B, T, 2 n_lowpass)
+        if self.kind == "frame":
+            return self.mlp(torch.cat([spread, spread.clamp_min(1e-4).log()], dim=-1))  # (B, T, K)
+        centre = torch.stack([tracks[i].mean(dim=2) for i in self.speed_of], dim=-1)  # (B, T, 3, S)
+        ends = torch.cat([centre[:, :1], centre, centre[:, -1:]], dim=1)      # edges replicated
+        speed = (ends[:, 2:] - ends[:, :-2]).norm(dim=2) * (5 * self.to_cm)   # central difference, mm/frame
+        f = torch.cat([spread, speed], dim=-1)                                 # (B, T, 2 n_lowpass + S)
+        f = torch.cat([f, f.clamp_min(1e-2).log()], dim=-1)
+        return self.mlp(f.transpose(1, 2)).transpose(1, 2)                     # (B, T, K)
 
 
 class Tracks(NamedTuple):
@@ -123,7 +148,9 @@ class CorrectionBase:
         """The learned gate of ``base="mix"`` (zero-initialised: an even mix), else None."""
         if self.base != "mix":
             return None
-        return MixGate(len(self.lowpass), self.n_tracks, self.to_cm, per_frame=self.gate_kind == "frame")
+        # the temporal gate reads the speed of the two widest low-passes: a narrower one's is mostly noise
+        widest = tuple(sorted(range(len(self.lowpass)), key=lambda i: self.lowpass[i])[-2:])
+        return MixGate(len(self.lowpass), self.n_tracks, self.to_cm, kind=self.gate_kind, speed_of=widest)
 
     def tracks(self, x: torch.Tensor) -> Tracks:
         """The low-passes of ``x (B, T, V, 3)``, each sigma computed once (``base_sigma`` is

@@ -66,7 +66,7 @@ class HSTNetConfig:
     base: str = "input"                    # none | input | lowpass | mix: what the decoder's output is added to (bases.py)
     base_sigma: float | None = None        # frames; base="lowpass" only: the sigma of its Gaussian low-pass
     decoder_lowpass: tuple = ()            # frames; per sigma, the decoder also reads (low-passed h_i - h_i)
-    gate: str = "window"                   # window | frame: base="mix" only, the gate's logits per window or per frame
+    gate: str = "window"                   # window | frame | temporal: base="mix" only, the gate's logits per window or per frame (bases.MixGate)
     scale: float = 0.1                     # metres per normalised unit
     frame: str = "window"                  # window: centred per window; object: each frame in the object's frame
     norm: bool = True                      # LayerNorm in the shared point MLPs

@@ -205,6 +205,54 @@ def test_frame_gate_reads_each_frames_departures_and_weighs_each_frame(template)
     np.testing.assert_allclose(out[0].numpy(), np.einsum("fvi,fij->fvj", want, Rn) + tn[:, None], atol=1e-9)
 
 
+def test_temporal_gate_reads_departures_and_speeds_and_sees_its_neighbours(template):
+    """gate='temporal': the gate's first convolution reads, per frame, the frame gate's
+    departures, then the speed (mm/frame, central differences, edges replicated) of the mean
+    vertex of the two widest low-passes, then the logs of all of them (numpy, object frame);
+    its logits are per frame, and a change to one frame's inputs moves the logits of the
+    frames within 8 of it (two 9-frame convolutions) and of no farther one."""
+    from scipy.ndimage import gaussian_filter1d
+
+    cfg = preset("tiny", gate="temporal")
+    net = HSTNet(cfg, template).double().eval()
+    x = torch.randn(1, 30, 778, 3, dtype=torch.float64) * 0.05
+    R, t = (a.double() for a in _pose(1, 30, random=True))
+    xn, Rn, tn = x[0].numpy(), R[0].numpy(), t[0].numpy()
+    local = np.einsum("fvj,fij->fvi", xn - tn[:, None], Rn)
+    lows = [gaussian_filter1d(local, sg, axis=0, mode="nearest") for sg in cfg.decoder_lowpass]
+    dep = np.stack([np.linalg.norm(lo - local.mean(axis=0), axis=-1).mean(axis=-1) for lo in lows], -1) * 100
+    widest = np.argsort(cfg.decoder_lowpass)[-2:]
+    speed = []
+    for i in widest:
+        c = np.pad(lows[i].mean(axis=1), ((1, 1), (0, 0)), mode="edge")      # (T + 2, 3) metres
+        speed.append(np.linalg.norm(c[2:] - c[:-2], axis=-1) / 2 * 1000)     # mm/frame
+    feats = np.concatenate([dep, np.broadcast_to(dep.mean(axis=0), dep.shape), np.stack(speed, -1)], -1)
+    seen = {}
+    hook = net.mix_gate.mlp.register_forward_hook(lambda m, i, o: seen.update(inp=i[0], out=o))
+    with torch.no_grad():
+        for p in net.mix_gate.parameters():   # a gate that is not zero-initialised, so its logits vary
+            p.copy_(torch.randn_like(p) * 0.3)
+        net(x, torch.zeros_like(x), torch.zeros(1, 3, dtype=torch.float64), R, t)
+        hook.remove()
+        f = seen["inp"].clone()
+        nudged = f.clone()
+        nudged[:, :, 15] += 1.0                 # every input of one frame changed
+        moved = (net.mix_gate.mlp(nudged) - net.mix_gate.mlp(f)).abs().amax(dim=1)[0]
+    want = np.concatenate([feats, np.log(np.maximum(feats, 1e-2))], -1)
+    np.testing.assert_allclose(seen["inp"][0].numpy().T, want, rtol=1e-9)
+    assert seen["out"].shape == (1, len(cfg.decoder_lowpass) + 1, 30)
+    assert (moved[7:24] > 1e-6).all() and (moved[:7] == 0).all() and (moved[24:] == 0).all()
+
+
+def test_temporal_gate_needs_the_speeds_it_reads():
+    from hstnet.bases import MixGate
+
+    with pytest.raises(ValueError, match="needs the indices of the low-passes"):
+        MixGate(4, 5, 10.0, kind="temporal")
+    with pytest.raises(ValueError, match="gate must be one of window, frame, temporal"):
+        MixGate(4, 5, 10.0, kind="vertex")
+
+
 @pytest.mark.parametrize("overrides, message", [
     ({"base": "mix", "decoder_lowpass": ()}, "base='mix' needs at least one decoder_lowpass"),
     ({"base": "lowpass"}, "base='lowpass' needs base_sigma > 0"),
@@ -213,7 +261,7 @@ def test_frame_gate_reads_each_frames_departures_and_weighs_each_frame(template)
     ({"base": "input", "base_sigma": 4.0}, "base_sigma is used only with base='lowpass'"),
     ({"base": "residual"}, "base must be one of none, input, lowpass, mix"),
     ({"decoder_lowpass": (1.0, 0.0)}, "decoder_lowpass sigmas must be > 0"),
-    ({"gate": "vertex"}, "gate must be one of window, frame"),
+    ({"gate": "vertex"}, "gate must be one of window, frame, temporal"),
 ])
 def test_base_parameters_are_checked(template, overrides, message):
     with pytest.raises(ValueError, match=re.escape(message)):
