@@ -2,10 +2,10 @@
 
 With ``base="mix"`` HST-Net's output is a mix of low-passes of its window plus the decoder's
 correction, and the decoder's share of the output is small (``benchmarks/decoder_share.py``).
-So the gate's design can be judged without the network around it, in seconds instead of a
-training run: this script trains :class:`hstnet.bases.MixGate` of each ``--gate`` kind by
-itself on the train split's windows of a perturbed view (the object's frame, as the CPU
-presets see it), then refines the test split with it (windows every ``--stride`` frames,
+So the gate's design can be judged without the network around it, in a minute or two per
+gate instead of a training run: this script trains :class:`hstnet.bases.MixGate` of each
+``--gate`` kind (the tiny preset's candidates) by itself on windows of the train split's
+perturbed view every T/4 frames (in the object's frame, as the CPU presets see it), then refines the test split with it (windows every ``--stride`` frames,
 blended as ``hoi refine`` blends them) and prints the MPJPE (16 joints, mm) of the mix.
 
 The gate reads the same tracks as inside the model (all 778 vertices); the mix is taken
@@ -26,7 +26,7 @@ import torch
 
 from hoidata import open_store
 from hoidata.geometry import to_local
-from hstnet.bases import CorrectionBase, gaussian_lowpass
+from hstnet.bases import GATES, CorrectionBase, gaussian_lowpass
 from hstnet.model import PRESETS
 from hstnet.refine import blend, clip_window_starts, longest_window
 
@@ -100,7 +100,7 @@ def main(argv=None) -> None:
     ap.add_argument("--test-store", help="the store of the test split (default: the same)")
     ap.add_argument("--test-view", help="its perturbed view (default: --view)")
     ap.add_argument("--window", type=int, default=30, help="T, frames")
-    ap.add_argument("--gate", action="append", choices=("window", "frame", "temporal"),
+    ap.add_argument("--gate", action="append", choices=GATES,
                     help="the gate kinds to compare (repeatable; default all)")
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--batch-size", type=int, default=2)
@@ -112,7 +112,7 @@ def main(argv=None) -> None:
     test = object_frame(a.test_store or a.store, "test", a.test_view or a.view)
     print(f"gate alone: train {a.store} {a.view}, test {a.test_store or a.store} {a.test_view or a.view}, "
           f"T={a.window}, {a.steps} steps x {a.batch_size}, lr {a.lr:g}; test MPJPE (16 joints), mm")
-    for kind in a.gate or ("window", "frame", "temporal"):
+    for kind in a.gate or GATES:
         for seed in range(a.seeds):
             err, s = train_and_test(train, test, kind, a.window, a.steps, a.batch_size, a.lr, seed, a.stride)
             print(f"  gate={kind:<9s} seed {seed}: {err:7.3f}   ({s:.0f} s of training)", flush=True)
