@@ -176,20 +176,28 @@ def test_base_mix_starts_as_even_mix_and_can_pick_the_window_mean(template):
     np.testing.assert_allclose(out[0].numpy(), tracks[-1], atol=1e-9)
 
 
+def _gate_case(cfg, template):
+    """A double-precision net of ``cfg``, a random 30-frame window ``x`` with object poses
+    ``R, t``, and with numpy: the window in the object's frame ``local (T, V, 3)``, its scipy
+    low-passes ``lows`` and each one's mean distance from the window mean ``dep (T, n) cm``."""
+    from scipy.ndimage import gaussian_filter1d
+
+    net = HSTNet(cfg, template).double().eval()
+    x = torch.randn(1, 30, 778, 3, dtype=torch.float64) * 0.05
+    R, t = (a.double() for a in _pose(1, 30, random=True))
+    local = np.einsum("fvj,fij->fvi", x[0].numpy() - t[0].numpy()[:, None], R[0].numpy())
+    lows = [gaussian_filter1d(local, sg, axis=0, mode="nearest") for sg in cfg.decoder_lowpass]
+    dep = np.stack([np.linalg.norm(lo - local.mean(axis=0), axis=-1).mean(axis=-1) for lo in lows], -1) * 100
+    return net, x, R, t, local, lows, dep
+
+
 def test_frame_gate_reads_each_frames_departures_and_weighs_each_frame(template):
     """gate='frame': the gate's inputs are, per frame, each low-pass's mean distance (cm) from
     the window mean beside the window's average of it (numpy, object frame); its (B, T, K)
     logits weigh each frame's candidates: the window mean for the first half, sigma 1 after."""
-    from scipy.ndimage import gaussian_filter1d
-
     cfg = preset("tiny", gate="frame")
-    net = HSTNet(cfg, template).double().eval()
-    x = torch.randn(1, 30, 778, 3, dtype=torch.float64) * 0.05
-    R, t = (a.double() for a in _pose(1, 30, random=True))
-    xn, Rn, tn = x[0].numpy(), R[0].numpy(), t[0].numpy()
-    local = np.einsum("fvj,fij->fvi", xn - tn[:, None], Rn)
-    lows = [gaussian_filter1d(local, sg, axis=0, mode="nearest") for sg in cfg.decoder_lowpass]
-    dep = np.stack([np.linalg.norm(lo - local.mean(axis=0), axis=-1).mean(axis=-1) for lo in lows], -1) * 100  # (T, 4) cm
+    net, x, R, t, local, lows, dep = _gate_case(cfg, template)
+    Rn, tn = R[0].numpy(), t[0].numpy()
     feats = np.concatenate([dep, np.broadcast_to(dep.mean(axis=0), dep.shape)], -1)
     seen = {}
     pick = torch.zeros(1, 30, len(cfg.decoder_lowpass) + 1, dtype=torch.float64)
@@ -211,16 +219,8 @@ def test_temporal_gate_reads_departures_and_speeds_and_sees_its_neighbours(templ
     vertex of the two widest low-passes, then the logs of all of them (numpy, object frame);
     its logits are per frame, and a change to one frame's inputs moves the logits of the
     frames within 8 of it (two 9-frame convolutions) and of no farther one."""
-    from scipy.ndimage import gaussian_filter1d
-
     cfg = preset("tiny", gate="temporal")
-    net = HSTNet(cfg, template).double().eval()
-    x = torch.randn(1, 30, 778, 3, dtype=torch.float64) * 0.05
-    R, t = (a.double() for a in _pose(1, 30, random=True))
-    xn, Rn, tn = x[0].numpy(), R[0].numpy(), t[0].numpy()
-    local = np.einsum("fvj,fij->fvi", xn - tn[:, None], Rn)
-    lows = [gaussian_filter1d(local, sg, axis=0, mode="nearest") for sg in cfg.decoder_lowpass]
-    dep = np.stack([np.linalg.norm(lo - local.mean(axis=0), axis=-1).mean(axis=-1) for lo in lows], -1) * 100
+    net, x, R, t, local, lows, dep = _gate_case(cfg, template)
     widest = np.argsort(cfg.decoder_lowpass)[-2:]
     speed = []
     for i in widest:
