@@ -773,6 +773,10 @@ def eval_cmd(store, split, views, frames_sample, seed, mano, tips, iv, workers, 
 @click.option("--lr", default=3e-4, show_default=True, type=FiniteFloat(0, B.LR_MAX, min_open=True),
               help="Adam learning rate.")
 @click.option("--weight-decay", default=1e-6, show_default=True, type=FiniteFloat(0, B.WEIGHT_DECAY_MAX))
+@click.option("--ema", default=None, metavar="DECAY", type=FiniteFloat(0, 1, min_open=True, max_open=True),
+              help="Decay per step of an exponential moving average of the weights (e.g. 0.995): validation, "
+                   "best.pt and the model last.pt hands to hoi refine are the average (docs/hstnet.md, "
+                   "\"Weight averaging\").")
 @click.option("--device", default="auto", show_default=True, type=click.Choice(["auto", "cpu", "cuda"]))
 @click.option("--amp", is_flag=True, help="Mixed precision (bfloat16 on CPU, float16 on CUDA).")
 @click.option("--loader-workers", "workers", default=0, show_default=True, type=click.IntRange(0, 64),
@@ -787,7 +791,7 @@ def eval_cmd(store, split, views, frames_sample, seed, mano, tips, iv, workers, 
 @quiet_option("No progress display.")
 @resume_or_overwrite
 def train_cmd(store, view, out, online_noise, train_split, val_split, model_name, preset, config_file, spatial, temporal, anchor, steps, epochs,
-              batch_size, lr, weight_decay, device, amp, workers, seed, val_every, log_every, resume, overwrite):
+              batch_size, lr, weight_decay, ema, device, amp, workers, seed, val_every, log_every, resume, overwrite):
     """Train a refiner on STORE: windows of VIEW (input) against the clean view (target).
 
     \b
@@ -805,7 +809,7 @@ def train_cmd(store, view, out, online_noise, train_split, val_split, model_name
                       val_split=val_split,
                       model=model_name, preset=preset, model_overrides=overrides, anchor=anchor, steps=steps,
                       epochs=epochs, batch_size=batch_size, lr=lr,
-                      weight_decay=weight_decay, device=device, amp=amp, workers=workers, seed=seed,
+                      weight_decay=weight_decay, ema=ema, device=device, amp=amp, workers=workers, seed=seed,
                       val_every=val_every, log_every=log_every)
     with log_lines("stderr"):  # its sentences with --quiet too
         res = train(cfg, resume=resume, overwrite=overwrite)

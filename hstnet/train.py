@@ -14,7 +14,9 @@ Writes ``RUN/config.json`` (everything that made the run: options, model config,
 and MANO hashes), ``RUN/log.jsonl`` (one JSON object per logged step: step, loss, lr,
 windows_per_s; validation lines add val_mpjpe_mm and val_mpvpe_mm), ``RUN/last.pt``
 and ``RUN/best.pt`` (lowest validation MPJPE). ``--resume`` continues from ``last.pt``
-with the optimiser state, step counter, position in the epoch and RNG state.
+with the optimiser state, step counter, position in the epoch and RNG state. With ``--ema``
+a moving average of the weights is what validates and what the checkpoints hand to
+``hoi refine`` (docs/hstnet.md, "Weight averaging").
 Loss: the squared L2 distance to the clean vertices (the paper's L_recons), in the
 network's normalised units (see :class:`hstnet.model.HSTNet`).
 """
@@ -62,7 +64,7 @@ def _int_in(lo: int, hi: int | None = None):
     return integer
 
 
-def _float_in(lo: float, hi: float, lo_open: bool = False):
+def _float_in(lo: float, hi: float, lo_open: bool = False, hi_open: bool = False):
     """argparse type: a finite float in the range (NaN and infinities refused, as ``hoi``'s options)."""
     def number(text: str) -> float:
         try:
@@ -71,8 +73,8 @@ def _float_in(lo: float, hi: float, lo_open: bool = False):
             raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
         if not math.isfinite(x):
             raise argparse.ArgumentTypeError(f"{text!r} is not a finite number (NaN and infinities are refused)")
-        if x < lo or (lo_open and x == lo) or x > hi:
-            raise argparse.ArgumentTypeError(f"{x:g} is not in the range {B.describe_range(lo, hi, lo_open)}")
+        if x < lo or (lo_open and x == lo) or x > hi or (hi_open and x == hi):
+            raise argparse.ArgumentTypeError(f"{x:g} is not in the range {B.describe_range(lo, hi, lo_open, hi_open)}")
         return x
     return number
 
@@ -102,6 +104,10 @@ class TrainConfig:
     batch_size: int = _option(32, "Windows per optimiser step.", type=_int_in(1))
     lr: float = _option(3e-4, "Adam learning rate.", type=_float_in(0, B.LR_MAX, lo_open=True))
     weight_decay: float = _option(1e-6, "Adam weight decay.", type=_float_in(0, B.WEIGHT_DECAY_MAX))
+    ema: float | None = _option(None, "Decay per step of an exponential moving average of the weights (e.g. "
+                                "0.995): validation, best.pt and the model last.pt hands to hoi refine are the "
+                                "average (docs/hstnet.md, \"Weight averaging\").", type=_float_in(0, 1, lo_open=True, hi_open=True),
+                                metavar="DECAY")
     device: str = _option("auto", "Device to train on.", choices=["auto", "cpu", "cuda"])
     amp: bool = _option(False, "Mixed precision (bfloat16 on CPU, float16 on CUDA).", action="store_true")
     workers: int = _option(0, "torch DataLoader worker processes (0: load in this process).", type=_int_in(0, 64),
@@ -124,6 +130,8 @@ class TrainConfig:
 
         self.lr = check_number(self.lr, "--lr", lo=0, hi=LR_MAX, lo_open=True)
         self.weight_decay = check_number(self.weight_decay, "--weight-decay", lo=0, hi=WEIGHT_DECAY_MAX)
+        if self.ema is not None:  # 1 would never move from the initial weights
+            self.ema = check_number(self.ema, "--ema", lo=0, hi=1, lo_open=True, hi_open=True)
         if self.online_noise is not None:  # an unknown task is refused before anything is made
             from hoidata.online_noise import parse_tasks
 
@@ -270,6 +278,14 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) ->
     model, model_config = build_model(cfg.model, {"preset": cfg.preset, **overrides}, template)
     model.to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    # --ema: the running average of the weights is what validates, what best.pt holds and what
+    # refine loads ("model" in a checkpoint); the trained weights go on as "train_model"
+    averaged = None
+    if cfg.ema:
+        from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+        averaged = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema))  # buffers follow the model
+    served = averaged.module if averaged is not None else model
     regressor = torch.from_numpy(tsplit.joint_regressor())  # validation MPJPE: joints of the predicted vertices
     if rank == 0:  # store, MANO files, windows and model are usable: the run folder is made only now
         out.mkdir(parents=True, exist_ok=True)
@@ -283,7 +299,10 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) ->
     total_steps = cfg.steps if cfg.steps else (cfg.epochs or 1) * batches_per_epoch
     step, epoch, batch_in_epoch, best = 0, 0, 0, math.inf
     if resume_state is not None:
-        model.load_state_dict(resume_state["model"])
+        model.load_state_dict(resume_state.get("train_model", resume_state["model"]))
+        if averaged is not None:
+            averaged.module.load_state_dict(resume_state["model"])
+            averaged.n_averaged.fill_(resume_state["ema_steps"])
         opt.load_state_dict(resume_state["optimizer"])
         step, epoch, batch_in_epoch = resume_state["step"], resume_state["epoch"], resume_state["batch_in_epoch"]
         best = resume_state.get("best_val", math.inf)
@@ -310,11 +329,13 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) ->
         write_run_config(out, json.dumps(st.json_safe(run_info), indent=2, sort_keys=True))
 
     def checkpoint(path: Path, extra: dict | None = None) -> None:
-        state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step, "epoch": epoch,
+        state = {"model": served.state_dict(), "optimizer": opt.state_dict(), "step": step, "epoch": epoch,
                  "batch_in_epoch": batch_in_epoch, "best_val": best, "rng_torch": torch.get_rng_state(),
                  "model_name": cfg.model, "model_config": model_config, "template": template,
                  "train_config": st.json_safe(asdict(cfg)), "store_params_hash": store_attrs.get("params_hash"),
                  **(extra or {})}
+        if averaged is not None:
+            state.update(train_model=model.state_dict(), ema_steps=int(averaged.n_averaged))
         _atomic_save(state, path)
 
     def val_loader():
@@ -361,6 +382,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) ->
                     torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
                 scaler.step(opt)
                 scaler.update()
+                if averaged is not None:
+                    averaged.update_parameters(model)
                 step += 1
                 batch_in_epoch += 1
                 done_here += 1
@@ -374,7 +397,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) ->
                     logf.flush()
                     t_log, seen = now, 0
                 if rank == 0 and val_ds is not None and (step % cfg.val_every == 0 or step == total_steps):
-                    v = validate(model, val_loader(), regressor, device, cfg.amp)
+                    v = validate(served, val_loader(), regressor, device, cfg.amp)
                     metrics = {"step": step, "epoch": epoch, **v}
                     logf.write(json.dumps(metrics) + "\n")
                     logf.flush()
@@ -402,7 +425,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) ->
 
 def _same_run(saved: dict, cfg: TrainConfig) -> bool:
     keys = ("store", "view", "model", "preset", "model_overrides", "anchor", "batch_size", "lr", "weight_decay", "seed",
-            "online_noise")
+            "online_noise", "ema")
     mine = st.json_safe(asdict(cfg))
     return all(saved.get(k) == mine.get(k) for k in keys)
 

@@ -21,7 +21,7 @@ from hoidata.torchdata import ChunkAwareSampler, WindowDataset
 from hstnet.bases import gaussian_lowpass
 from hstnet.model import (HierarchicalTemporalEncoder, HSTNet, PointNetSpatialEncoder, ReconstructionDecoder,
                           SpatialBlock, ball_query, farthest_point_sample, preset)
-from hstnet.checkpoint import load_checkpoint
+from hstnet.checkpoint import load_checkpoint, model_from_checkpoint
 from hstnet.train import TrainConfig, build_parser, stop_after, train
 from pipelines.perturb import perturb_store
 
@@ -367,6 +367,45 @@ def test_resume_mid_run_equals_uninterrupted(tstore, tmp_path):
     assert torch.equal(a["rng_torch"], b["rng_torch"])
 
 
+def test_ema_checkpoint_holds_the_average_of_the_trained_weights(tstore, tmp_path):
+    """With ``ema``, a checkpoint's "model" is the running average of the weights after each
+    step (decay d: E1 = W1, Ek = d E(k-1) + (1 - d) Wk), computed here from the plain run's
+    weights after each of its steps; "train_model" is the plain run's; a resumed EMA run
+    equals an uninterrupted one."""
+    base = dict(store=str(tstore), view="perturbed/balanced", preset="tiny", steps=4, batch_size=4,
+                val_every=100, log_every=1)
+    plain = []
+    for k in range(1, 5):  # the plain run's weights after each step (a resume equals the whole run)
+        with stop_after(1):
+            train(TrainConfig(out=str(tmp_path / "plain"), **base), resume=k > 1)
+        plain.append(load_checkpoint(tmp_path / "plain" / "last.pt")["model"])
+    d = 0.7
+    train(TrainConfig(out=str(tmp_path / "ema"), ema=d, **base))
+    with stop_after(2):
+        train(TrainConfig(out=str(tmp_path / "ema-r"), ema=d, **base))
+    train(TrainConfig(out=str(tmp_path / "ema-r"), ema=d, **base), resume=True)
+    ema, resumed = load_checkpoint(tmp_path / "ema" / "last.pt"), load_checkpoint(tmp_path / "ema-r" / "last.pt")
+    assert ema["ema_steps"] == resumed["ema_steps"] == 4
+    params = dict(model_from_checkpoint(ema, "ema.pt").named_parameters())
+    moved = 0
+    for name, w in plain[-1].items():
+        if name not in params:
+            torch.testing.assert_close(ema["model"][name], w)  # buffers: the model's
+            continue
+        expect = plain[0][name].double()
+        for step in plain[1:]:
+            expect = d * expect + (1 - d) * step[name].double()
+        torch.testing.assert_close(ema["model"][name].double(), expect, atol=1e-6, rtol=1e-5)
+        torch.testing.assert_close(ema["train_model"][name], w, atol=1e-6, rtol=1e-5)
+        torch.testing.assert_close(resumed["model"][name], ema["model"][name], atol=1e-6, rtol=1e-5)
+        moved += not torch.allclose(expect.float(), w)
+    assert moved  # the average is not the last weights
+    from hoidata.errors import HoiError
+
+    with pytest.raises(HoiError, match="--ema"):
+        TrainConfig(store=str(tstore), out=str(tmp_path / "x"), ema=1.0)
+
+
 @pytest.mark.slow
 def test_ddp_two_processes_on_cpu(tstore, tmp_path):
     run = tmp_path / "ddp"
@@ -385,7 +424,6 @@ def test_ddp_two_processes_on_cpu(tstore, tmp_path):
 def test_checkpoint_from_before_new_config_fields_loads_as_trained(template):
     """A tiny checkpoint written before frame/base_sigma/decoder_lowpass/base_mix existed
     rebuilds with HSTNetConfig's defaults (what it was trained with), not today's preset."""
-    from hstnet.checkpoint import model_from_checkpoint
 
     old = HSTNet(preset("tiny", frame="window", base="input", decoder_lowpass=()), template)
     cfg = {"preset": "tiny", **old.cfg.to_dict(), "residual": True}
@@ -444,7 +482,6 @@ def test_checkpoint_with_switches_gives_the_outputs_it_was_written_with(template
     """A checkpoint whose model_config has the switches rebuilds a network with the same
     tensors and bit-identical outputs (eval and, with the same seed, dropout) as the network
     of the base they describe; the model_config of new checkpoints has ``base`` instead."""
-    from hstnet.checkpoint import model_from_checkpoint
     from hstnet.registry import build_model
 
     torch.manual_seed(0)
