@@ -96,7 +96,8 @@ def _label(ckpt_path: str) -> tuple[str, str]:
     ckpt = load_checkpoint(ckpt_path)
     model_from_checkpoint(ckpt, os.fspath(ckpt_path))
     cfg = ckpt.get("model_config", {})
-    anchor = (ckpt.get("train_config") or {}).get("anchor", "closest-vertex")
+    trained = ckpt.get("train_config") or {}
+    anchor = trained.get("anchor", "closest-vertex")
     bits = [cfg.get("preset", "?")]
     if anchor != "closest-vertex":
         bits.append(f"anchor={anchor}")
@@ -105,6 +106,8 @@ def _label(ckpt_path: str) -> tuple[str, str]:
             bits.append(f"{key}={cfg[key]}")
     if cfg.get("feature_dim", 3) != 3:
         bits.append(f"features={cfg['feature_dim']}")
+    if trained.get("ema"):  # the weights are a moving average (hoi train --ema)
+        bits.append(f"ema={trained['ema']:g}")
     return f"HST-Net [{', '.join(bits)}]", anchor
 
 

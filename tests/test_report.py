@@ -195,7 +195,8 @@ def test_a_failure_midway_removes_the_scratch_store(user, tmp_path, sys_tmp, mon
 
 
 def test_row_labels_name_what_differs_from_the_paper(tmp_path):
-    """Checkpoints that differ in window or gate get rows that say so (Table 1 at T = 120)."""
+    """Checkpoints that differ in window or gate, or whose weights are a moving average
+    (``--ema``), get rows that say so (Table 1 at T = 120)."""
     import torch
 
     from hoidata.synth.hand_model import build_hand_arrays
@@ -203,12 +204,14 @@ def test_row_labels_name_what_differs_from_the_paper(tmp_path):
     from pipelines.report import _label
 
     template = torch.as_tensor(build_hand_arrays()["v_template"], dtype=torch.float32)
-    for overrides, want in (({}, "HST-Net [tiny]"), ({"window": 120, "gate": "frame"},
-                                                     "HST-Net [tiny, window=120, gate=frame]")):
+    for overrides, trained, want in (({}, {}, "HST-Net [tiny]"),
+                                     ({"window": 120, "gate": "frame"}, {"ema": None},
+                                      "HST-Net [tiny, window=120, gate=frame]"),
+                                     ({"gate": "temporal"}, {"ema": 0.995}, "HST-Net [tiny, gate=temporal, ema=0.995]")):
         cfg = preset("tiny", **overrides)
         path = tmp_path / "ck.pt"
         torch.save({"model_name": "hstnet", "model_config": {**cfg.to_dict(), "preset": "tiny"},
-                    "model": HSTNet(cfg, template).state_dict(), "template": template}, path)
+                    "model": HSTNet(cfg, template).state_dict(), "template": template, "train_config": trained}, path)
         assert _label(path) == (want, "closest-vertex")
 
 
