@@ -213,6 +213,7 @@ OPTIONS = [
     ("baseline-sigma-nan", ["baseline", "{o}", "--view", VIEW, "--method", "gaussian"], "--sigma", "nan"),
     ("train-lr-nan", ["train", "{o}", "--out", "{r}"], "--lr", "nan"),
     ("train-weight-decay-neg", ["train", "{o}", "--out", "{r}"], "--weight-decay", "-1e-3"),
+    ("train-ema-one", ["train", "{o}", "--out", "{r}"], "--ema", "1"),
     ("refine-w-accel-inf", ["refine", "{o}", "--checkpoint", "{r}"], "--w-accel", "inf"),
     ("refine-w-pose-vel-nan", ["refine", "{o}", "--checkpoint", "{r}"], "--w-pose-vel", "NaN"),
 ]
@@ -250,6 +251,8 @@ def test_python_api_refuses_non_finite_numbers(tmp_path):
         Sigmas(rot=-0.1)
     with pytest.raises(InputError, match="--lr"):
         TrainConfig(store="x", lr=nan)
+    with pytest.raises(InputError, match="--ema"):
+        TrainConfig(store="x", ema=nan)
     with pytest.raises(InputError, match="--w-accel"):
         PostOptConfig(w_accel=inf)
     with pytest.raises(InputError, match="post_opt.lr_transl"):
