@@ -106,8 +106,8 @@ class TrainConfig:
     weight_decay: float = _option(1e-6, "Adam weight decay.", type=_float_in(0, B.WEIGHT_DECAY_MAX))
     ema: float | None = _option(None, "Decay per step of an exponential moving average of the weights (e.g. "
                                 "0.995): validation, best.pt and the model last.pt hands to hoi refine are the "
-                                "average (docs/hstnet.md, \"Weight averaging\").", type=_float_in(0, 1, lo_open=True, hi_open=True),
-                                metavar="DECAY")
+                                "average (docs/hstnet.md, \"Weight averaging\").",
+                                type=_float_in(0, 1, lo_open=True, hi_open=True), metavar="DECAY")
     device: str = _option("auto", "Device to train on.", choices=["auto", "cpu", "cuda"])
     amp: bool = _option(False, "Mixed precision (bfloat16 on CPU, float16 on CUDA).", action="store_true")
     workers: int = _option(0, "torch DataLoader worker processes (0: load in this process).", type=_int_in(0, 64),

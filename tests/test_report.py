@@ -207,7 +207,8 @@ def test_row_labels_name_what_differs_from_the_paper(tmp_path):
     for overrides, trained, want in (({}, {}, "HST-Net [tiny]"),
                                      ({"window": 120, "gate": "frame"}, {"ema": None},
                                       "HST-Net [tiny, window=120, gate=frame]"),
-                                     ({"gate": "temporal"}, {"ema": 0.995}, "HST-Net [tiny, gate=temporal, ema=0.995]")):
+                                     ({"gate": "temporal"}, {"ema": 0.995},
+                                      "HST-Net [tiny, gate=temporal, ema=0.995]")):
         cfg = preset("tiny", **overrides)
         path = tmp_path / "ck.pt"
         torch.save({"model_name": "hstnet", "model_config": {**cfg.to_dict(), "preset": "tiny"},
