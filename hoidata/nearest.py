@@ -103,25 +103,16 @@ def shared_delaunay_graph(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] |
     return _GRAPHS.get(_graph_key(p), lambda: delaunay_graph(p))
 
 
-def _compile():
-    from .walk_kernels import walk, walk_offsets  # numba is imported here, on first use
-
-    return walk, walk_offsets
-
-
-_WALK = None
-
-
 def _walk_kernel():
-    global _WALK
-    if _WALK is None:
-        _WALK = _compile()
-    return _WALK[0]
+    from .walk_kernels import walk  # numba is imported here, on first use
+
+    return walk
 
 
 def _walk_offsets_kernel():
-    _walk_kernel()
-    return _WALK[1]
+    from .walk_kernels import walk_offsets
+
+    return walk_offsets
 
 
 def warm_walk() -> None:
