@@ -89,11 +89,10 @@ class MixGate(nn.Module):
         mean = tracks[-1]
         per_frame = torch.stack([(tr - mean).norm(dim=-1).mean(dim=2) for tr in tracks[:-1]], dim=-1) * self.to_cm
         spread = per_frame.mean(dim=1, keepdim=True)                           # (B, 1, n_lowpass)
-        if self.kind == "window":
-            return self.mlp(torch.cat([spread, spread.clamp_min(1e-4).log()], dim=-1))  # (B, 1, K)
-        spread = torch.cat([per_frame, spread.expand_as(per_frame)], dim=-1)  # (B, T, 2 n_lowpass)
-        if self.kind == "frame":
-            return self.mlp(torch.cat([spread, spread.clamp_min(1e-4).log()], dim=-1))  # (B, T, K)
+        if self.kind != "window":
+            spread = torch.cat([per_frame, spread.expand_as(per_frame)], dim=-1)  # (B, T, 2 n_lowpass)
+        if self.kind != "temporal":
+            return self.mlp(torch.cat([spread, spread.clamp_min(1e-4).log()], dim=-1))  # (B, 1 or T, K)
         centre = torch.stack([tracks[i].mean(dim=2) for i in self.speed_of], dim=-1)  # (B, T, 3, S)
         ends = torch.cat([centre[:, :1], centre, centre[:, -1:]], dim=1)      # edges replicated
         speed = (ends[:, 2:] - ends[:, :-2]).norm(dim=2) * (5 * self.to_cm)   # central difference, mm/frame
