@@ -5,7 +5,7 @@ A checkpoint (``RUN/last.pt``, ``RUN/best.pt``, written by :mod:`hstnet.train`) 
 builds), ``template`` (the rest hand, ``(778, 3)``, metres), ``train_config`` (the run's
 :class:`hstnet.train.TrainConfig` as a dict) and the optimiser and RNG state of the run. A run
 trained with ``--ema`` holds the average of its weights as ``model`` and the trained weights as
-``train_model`` (with ``ema_steps``, the updates averaged), which only ``--resume`` reads.
+``train_model``, which only ``--resume`` reads.
 Files are read with torch's restricted unpickler only (``weights_only=True``); the model's
 config is checked against its weights before anything is allocated. An HST-Net config
 written with the switches ``residual``, ``base_sigma`` and ``base_mix`` (no ``base``) is read

@@ -302,7 +302,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) ->
         model.load_state_dict(resume_state.get("train_model", resume_state["model"]))
         if averaged is not None:
             averaged.module.load_state_dict(resume_state["model"])
-            averaged.n_averaged.fill_(resume_state["ema_steps"])
+            averaged.n_averaged.fill_(resume_state["step"])  # one update per step since step 0
         opt.load_state_dict(resume_state["optimizer"])
         step, epoch, batch_in_epoch = resume_state["step"], resume_state["epoch"], resume_state["batch_in_epoch"]
         best = resume_state.get("best_val", math.inf)
@@ -335,7 +335,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) ->
                  "train_config": st.json_safe(asdict(cfg)), "store_params_hash": store_attrs.get("params_hash"),
                  **(extra or {})}
         if averaged is not None:
-            state.update(train_model=model.state_dict(), ema_steps=int(averaged.n_averaged))
+            state["train_model"] = model.state_dict()
         _atomic_save(state, path)
 
     def val_loader():

@@ -385,7 +385,7 @@ def test_ema_checkpoint_holds_the_average_of_the_trained_weights(tstore, tmp_pat
         train(TrainConfig(out=str(tmp_path / "ema-r"), ema=d, **base))
     train(TrainConfig(out=str(tmp_path / "ema-r"), ema=d, **base), resume=True)
     ema, resumed = load_checkpoint(tmp_path / "ema" / "last.pt"), load_checkpoint(tmp_path / "ema-r" / "last.pt")
-    assert ema["ema_steps"] == resumed["ema_steps"] == 4
+    assert ema["step"] == resumed["step"] == 4
     params = dict(model_from_checkpoint(ema, "ema.pt").named_parameters())
     moved = 0
     for name, w in plain[-1].items():
