@@ -25,7 +25,6 @@ import numpy as np
 import torch
 
 from hoidata import open_store
-from hoidata.geometry import to_local
 from hstnet.bases import GATES, CorrectionBase, gaussian_lowpass
 from hstnet.model import PRESETS
 from hstnet.refine import blend, clip_window_starts, longest_window
@@ -35,10 +34,8 @@ def object_frame(store_path: str, split: str, view: str):
     """``(x, gt, jreg, starts, lengths)``: the view's and the truth's vertices in the object's
     frame ``(F, 778, 3)`` float32 metres, the joint regressor ``(16, 778)``, the clips."""
     sp = open_store(store_path)[split]
-    clean = sp.clean
-    R, t = clean["object/rotation"][:], clean["object/translation"][:]
-    x = to_local(sp.view(view)["hand/verts"][:], R, t).astype(np.float32)
-    gt = to_local(clean["hand/verts"][:], R, t).astype(np.float32)
+    x = sp.object_frame_verts(view).astype(np.float32)
+    gt = sp.object_frame_verts("clean").astype(np.float32)
     starts, lengths = sp.clips
     return x, gt, sp.joint_regressor().astype(np.float32), starts, lengths
 

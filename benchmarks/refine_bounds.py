@@ -32,7 +32,6 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from hoidata import open_store
-from hoidata.geometry import to_local
 from hstnet.model import PRESETS
 from hstnet.refine import blend, clip_window_starts, longest_window
 
@@ -83,12 +82,8 @@ def bounds(store_path: str, view: str, split: str = "test", windows=(30,), strid
            sigmas=(2.0, 4.0, 6.0, 8.0, 12.0)) -> dict[str, tuple[float, float]]:
     """``{row: (MPJPE, MPVPE)}`` in mm over every frame of ``split`` (rows as in the module doc)."""
     sp = open_store(store_path)[split]
-    clean = sp.clean
-    gt_w = clean["hand/verts"][:].astype(np.float64)
-    R = clean["object/rotation"][:].astype(np.float64)
-    t = clean["object/translation"][:].astype(np.float64)
-    x = to_local(sp.view(view)["hand/verts"][:].astype(np.float64), R, t)  # object frame: distances unchanged
-    gt = to_local(gt_w, R, t)
+    x = sp.object_frame_verts(view)  # object frame: distances unchanged
+    gt = sp.object_frame_verts("clean")
     jreg = sp.joint_regressor().astype(np.float64)
     starts, lengths = sp.clips
 

@@ -33,7 +33,7 @@ import numpy as np
 from . import store as st
 from .checked import checked
 from .errors import StoreError
-from .geometry import mirror_points, mirror_rotation
+from .geometry import mirror_points, mirror_rotation, to_local
 
 #: MANO parameter arrays of a view, with their Dataset names.
 PARAM_ARRAYS = ("global_orient", "hand_pose", "transl")
@@ -411,6 +411,17 @@ class Split:
         R = np.asarray(c["object/rotation"][frames] if rotation is None else rotation, np.float64)
         t = np.asarray(c["object/translation"][frames] if translation is None else translation, np.float64)
         return np.einsum("ni,nij->nj", self.store.object_centroids[o], R) + t
+
+    def object_frame_verts(self, view: str = "clean", frames=slice(None)) -> np.ndarray:
+        """``(n, 778, 3) float64``, metres: the hand vertices of ``view`` in their frame's
+        object frame, ``(world - t) @ R.T`` (the inverse of the stored pose, ``world = local @ R
+        + t``). Distances to the object and the hand's shape are those of the world frame; the
+        object's own motion is gone, so a smoother or a model sees the hand's motion relative
+        to the object. ``frames``: split frame indices (a slice or an index array)."""
+        c = self.clean
+        R = np.asarray(c["object/rotation"][frames], np.float64)
+        t = np.asarray(c["object/translation"][frames], np.float64)
+        return to_local(np.asarray(self.view(view)["hand/verts"][frames], np.float64), R, t)
 
     @cached_property
     def layer_config(self) -> dict:

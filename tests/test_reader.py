@@ -206,6 +206,18 @@ def test_windows_are_a_torch_dataset_for_a_dataloader_with_workers(api, plain):
                                atol=1e-9)
 
 
+def test_object_frame_verts_pose_back_onto_the_stored_hand(api, plain):
+    world = plain["test/hand/verts"][:].astype(np.float64)
+    R = plain["test/object/rotation"][:].astype(np.float64)
+    t = plain["test/object/translation"][:].astype(np.float64)
+    local = api["test"].object_frame_verts()
+    assert local.shape == world.shape and local.dtype == np.float64
+    # float32 rotations are orthonormal to ~1e-7: 0.1 micrometre
+    np.testing.assert_allclose(np.einsum("fvi,fij->fvj", local, R) + t[:, None], world, atol=1e-7)
+    idx = np.array([5, 2, 40])
+    np.testing.assert_array_equal(api["test"].object_frame_verts("clean", idx), local[idx])
+
+
 def test_mano_layer_and_regressor(api, plain, smplx_layers):
     split = api["train"]
     reg = split.joint_regressor()
